@@ -1,0 +1,32 @@
+# `make demo` and `make test` set everything up in .venv on a fresh machine, then run.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: install demo test test-all bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/anyview tasks
+	$(BIN)/anyview gallery --task lift_cube --out outputs/demo/viewpoints.png
+	@echo "open outputs/demo/viewpoints.png: 16 random free-view cameras, base-frame axes drawn through each calibration"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+test-all: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/sim_speed.py --out outputs/bench/sim_speed.json
+
+clean:
+	rm -rf $(VENV) outputs .pytest_cache

@@ -1,0 +1,5 @@
+import sys
+
+from anyview.cli import main
+
+sys.exit(main())

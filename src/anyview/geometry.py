@@ -1,0 +1,269 @@
+"""Poses, quaternions, look-at and pinhole projection: the one place for anyview's 3-D math.
+
+Conventions (SPEC §3):
+- quaternions are ``[w, x, y, z]``, normalised, returned with ``w >= 0``;
+- a pose ``T_a_from_b`` is a 4x4 matrix mapping points in frame ``b`` to frame ``a``;
+- cameras follow OpenCV: x right, y down, z forward; extrinsics are ``T_cam_from_base``;
+- intrinsics are ``[fx, fy, cx, cy]`` in pixels, pixel centres at integer coordinates,
+  ``u = fx * x / z + cx``, ``v = fy * y / z + cy``, pixel (0, 0) at the top-left.
+
+Every function accepts leading batch dimensions where that makes sense.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+# ---------------------------------------------------------------- quaternions
+
+
+def quat_normalize(q: ArrayLike) -> Array:
+    """Unit quaternion with ``w >= 0`` (q and -q are the same rotation; we store one)."""
+    q = np.asarray(q, dtype=np.float64)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(n < 1e-12):
+        raise ValueError("cannot normalise a zero quaternion")
+    q = q / n
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def quat_mul(a: ArrayLike, b: ArrayLike) -> Array:
+    """Hamilton product ``a * b`` (apply ``b`` first, then ``a``)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conj(q: ArrayLike) -> Array:
+    q = np.asarray(q, dtype=np.float64)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_to_mat(q: ArrayLike) -> Array:
+    """Rotation matrix of a (not necessarily unit) quaternion."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    r = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    )  # fmt: skip
+    return r.reshape(q.shape[:-1] + (3, 3))
+
+
+def mat_to_quat(r: ArrayLike) -> Array:
+    """Quaternion (``w >= 0``) of a rotation matrix, by Shepperd's method (stable for all angles)."""
+    r = np.asarray(r, dtype=np.float64)
+    batch = r.shape[:-2]
+    m = r.reshape(-1, 3, 3)
+    out = np.empty((m.shape[0], 4))
+    for i, a in enumerate(m):
+        tr = a[0, 0] + a[1, 1] + a[2, 2]
+        # Pick the largest of 4w², 4x², 4y², 4z² to divide by: no cancellation near 180°.
+        k = int(np.argmax([tr, a[0, 0], a[1, 1], a[2, 2]]))
+        if k == 0:
+            s = 2.0 * np.sqrt(max(1.0 + tr, 1e-300))
+            q = [0.25 * s, (a[2, 1] - a[1, 2]) / s, (a[0, 2] - a[2, 0]) / s, (a[1, 0] - a[0, 1]) / s]
+        elif k == 1:
+            s = 2.0 * np.sqrt(max(1.0 + a[0, 0] - a[1, 1] - a[2, 2], 1e-300))
+            q = [(a[2, 1] - a[1, 2]) / s, 0.25 * s, (a[0, 1] + a[1, 0]) / s, (a[0, 2] + a[2, 0]) / s]
+        elif k == 2:
+            s = 2.0 * np.sqrt(max(1.0 + a[1, 1] - a[0, 0] - a[2, 2], 1e-300))
+            q = [(a[0, 2] - a[2, 0]) / s, (a[0, 1] + a[1, 0]) / s, 0.25 * s, (a[1, 2] + a[2, 1]) / s]
+        else:
+            s = 2.0 * np.sqrt(max(1.0 + a[2, 2] - a[0, 0] - a[1, 1], 1e-300))
+            q = [(a[1, 0] - a[0, 1]) / s, (a[0, 2] + a[2, 0]) / s, (a[1, 2] + a[2, 1]) / s, 0.25 * s]
+        out[i] = q
+    return quat_normalize(out).reshape(batch + (4,))
+
+
+def quat_from_rotvec(v: ArrayLike) -> Array:
+    """Quaternion of an axis-angle vector (axis * angle in radians)."""
+    v = np.asarray(v, dtype=np.float64)
+    angle = np.linalg.norm(v, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(h)/angle -> 1/2 as angle -> 0; the series avoids 0/0.
+    small = angle < 1e-8
+    scale = np.where(small, 0.5 - angle**2 / 48.0, np.sin(half) / np.where(small, 1.0, angle))
+    return quat_normalize(np.concatenate([np.cos(half), v * scale], axis=-1))
+
+
+def quat_to_rotvec(q: ArrayLike) -> Array:
+    """Axis-angle vector of a quaternion, angle in [0, pi]."""
+    q = quat_normalize(q)
+    w = np.clip(q[..., :1], -1.0, 1.0)
+    xyz = q[..., 1:]
+    s = np.linalg.norm(xyz, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, w)
+    small = s < 1e-8
+    scale = np.where(small, 2.0 / np.maximum(w, 1e-12), angle / np.where(small, 1.0, s))
+    return xyz * scale
+
+
+# ---------------------------------------------------------------- poses
+
+
+def make_pose(rotation: ArrayLike, translation: ArrayLike) -> Array:
+    """4x4 pose from a 3x3 rotation (or a wxyz quaternion) and a translation."""
+    rotation = np.asarray(rotation, dtype=np.float64)
+    if rotation.shape[-1] == 4 and rotation.ndim >= 1 and rotation.shape[-2:] != (3, 3):
+        rotation = quat_to_mat(rotation)
+    translation = np.asarray(translation, dtype=np.float64)
+    batch = np.broadcast_shapes(rotation.shape[:-2], translation.shape[:-1])
+    t = np.zeros(batch + (4, 4))
+    t[..., :3, :3] = rotation
+    t[..., :3, 3] = translation
+    t[..., 3, 3] = 1.0
+    return t
+
+
+def pose_inv(t: ArrayLike) -> Array:
+    """Inverse of a rigid pose, using R^T rather than a general matrix inverse."""
+    t = np.asarray(t, dtype=np.float64)
+    r = t[..., :3, :3]
+    rt = np.swapaxes(r, -1, -2)
+    out = np.zeros_like(t)
+    out[..., :3, :3] = rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", rt, t[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def transform_points(t: ArrayLike, points: ArrayLike) -> Array:
+    """Apply pose ``t`` (4x4) to points ``[..., 3]``."""
+    t = np.asarray(t, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    return p @ t[:3, :3].T + t[:3, 3]
+
+
+def pose_to_calib(t_cam_from_base: ArrayLike) -> Array:
+    """The 7-D calibration vector ``[tx, ty, tz, qw, qx, qy, qz]`` of ``T_cam_from_base``."""
+    t = np.asarray(t_cam_from_base, dtype=np.float64)
+    return np.concatenate([t[..., :3, 3], mat_to_quat(t[..., :3, :3])], axis=-1)
+
+
+def calib_to_pose(calib: ArrayLike) -> Array:
+    """``T_cam_from_base`` from a 7-D calibration vector."""
+    c = np.asarray(calib, dtype=np.float64)
+    if c.shape[-1] != 7:
+        raise ValueError(f"a calibration vector has 7 entries, got shape {c.shape}")
+    return make_pose(quat_to_mat(c[..., 3:]), c[..., :3])
+
+
+# ---------------------------------------------------------------- cameras
+
+
+def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)) -> Array:
+    """``T_base_from_cam`` of an OpenCV camera at ``eye`` whose optical axis passes ``target``.
+
+    The image's x axis is kept horizontal (perpendicular to ``up``), so "up" in the world is
+    "up" in the picture. Looking straight along ``up`` is ambiguous; then the world x axis
+    decides the image's vertical.
+    """
+    eye = np.asarray(eye, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    up = np.asarray(up, dtype=np.float64)
+    z = target - eye
+    dist = np.linalg.norm(z)
+    if dist < 1e-9:
+        raise ValueError("look_at: eye and target coincide")
+    z = z / dist
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross(z, np.array([1.0, 0.0, 0.0]))
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)  # completes a right-handed frame with y pointing "down"
+    return make_pose(np.stack([x, y, z], axis=1), eye)
+
+
+def intrinsics_from_fovy(fovy_deg: float, width: int, height: int) -> Array:
+    """``[fx, fy, cx, cy]`` of a square-pixel pinhole camera with vertical field of view ``fovy``.
+
+    The principal point is the image centre in pixel-centre coordinates, ``(W-1)/2``: an
+    OpenGL/MuJoCo image's optical axis passes the corner shared by the four middle pixels.
+    """
+    if not 0.0 < fovy_deg < 180.0:
+        raise ValueError(f"fovy must lie in (0, 180) degrees, got {fovy_deg}")
+    f = 0.5 * height / np.tan(np.deg2rad(fovy_deg) / 2.0)
+    return np.array([f, f, (width - 1) / 2.0, (height - 1) / 2.0])
+
+
+def intrinsics_to_matrix(intrinsics: ArrayLike) -> Array:
+    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def project(points_cam: ArrayLike, intrinsics: ArrayLike) -> tuple[Array, Array]:
+    """Pixel coordinates ``[..., 2]`` and z-depth ``[...]`` of camera-frame points."""
+    p = np.asarray(points_cam, dtype=np.float64)
+    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    z = p[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.stack([fx * p[..., 0] / z + cx, fy * p[..., 1] / z + cy], axis=-1)
+    return uv, z
+
+
+def project_base_points(
+    points_base: ArrayLike, t_cam_from_base: ArrayLike, intrinsics: ArrayLike
+) -> tuple[Array, Array]:
+    """Pixel coordinates and z-depth of points given in the robot base frame."""
+    return project(transform_points(t_cam_from_base, points_base), intrinsics)
+
+
+def backproject(uv: ArrayLike, depth: ArrayLike, intrinsics: ArrayLike) -> Array:
+    """Camera-frame points of pixels ``uv [..., 2]`` at z-depth ``depth [...]``."""
+    uv = np.asarray(uv, dtype=np.float64)
+    z = np.asarray(depth, dtype=np.float64)
+    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    return np.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], axis=-1)
+
+
+def depth_to_points(
+    depth_m: ArrayLike, intrinsics: ArrayLike, t_cam_from_base: ArrayLike | None = None
+) -> tuple[Array, NDArray[np.bool_]]:
+    """Point cloud of a z-depth image (metres, 0 = invalid).
+
+    Returns ``points [H*W, 3]`` (camera frame, or the base frame when ``t_cam_from_base`` is
+    given) and ``valid [H*W]``. Invalid pixels keep their slot so indices match the image.
+    """
+    d = np.asarray(depth_m, dtype=np.float64)
+    h, w = d.shape
+    v, u = np.mgrid[0:h, 0:w]
+    pts = backproject(np.stack([u, v], axis=-1).reshape(-1, 2), d.reshape(-1), intrinsics)
+    if t_cam_from_base is not None:
+        pts = transform_points(pose_inv(t_cam_from_base), pts)
+    return pts, d.reshape(-1) > 0
+
+
+# ---------------------------------------------------------------- depth encoding
+
+DEPTH_SCALE = 1000.0  # stored depth is uint16 millimetres (RealSense-like)
+
+
+def depth_to_mm(depth_m: ArrayLike, max_m: float = 65.535) -> NDArray[np.uint16]:
+    """Metres -> uint16 millimetres; non-finite, non-positive or too far becomes 0 (invalid)."""
+    d = np.asarray(depth_m, dtype=np.float64)
+    ok = np.isfinite(d) & (d > 0) & (d < max_m)
+    mm = np.where(ok, np.rint(d * DEPTH_SCALE), 0.0)
+    return np.clip(mm, 0, 65535).astype(np.uint16)
+
+
+def depth_from_mm(depth_mm: ArrayLike) -> NDArray[np.float32]:
+    return np.asarray(depth_mm, dtype=np.float32) / np.float32(DEPTH_SCALE)

@@ -1,0 +1,150 @@
+"""View spaces: where a free-view camera may stand, where it looks, and how wide it sees.
+
+A view space is a union of axis-aligned boxes of camera positions in the robot base frame
+(the paper's "camera random position range"), a look-at target with uniform jitter, and a
+range of vertical fields of view. Sampling one gives a :class:`Camera`: its intrinsics and
+``T_cam_from_base`` in the conventions of :mod:`anyview.geometry`.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from anyview import geometry as geo
+from anyview.errors import BadConfigError
+
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box ``lo <= p <= hi`` in the robot base frame (metres)."""
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        if len(self.lo) != 3 or len(self.hi) != 3:
+            raise BadConfigError(f"a box needs 3-D corners, got lo={self.lo} hi={self.hi}")
+        if any(a > b for a, b in zip(self.lo, self.hi)):
+            raise BadConfigError(f"box lo {self.lo} exceeds hi {self.hi}")
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(np.subtract(self.hi, self.lo)))
+
+    @property
+    def center(self) -> np.ndarray:
+        return (np.asarray(self.lo) + np.asarray(self.hi)) / 2.0
+
+    def corners(self) -> np.ndarray:
+        return np.array(list(itertools.product(*zip(self.lo, self.hi))), dtype=np.float64)
+
+    def contains(self, p: np.ndarray) -> bool:
+        return bool(np.all(p >= self.lo) and np.all(p <= self.hi))
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return rng.uniform(self.lo, self.hi)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One sampled free-view camera."""
+
+    position: np.ndarray  # (3,) in the base frame
+    target: np.ndarray  # (3,) the point the optical axis passes
+    fovy: float  # degrees, vertical
+    width: int
+    height: int
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        return geo.intrinsics_from_fovy(self.fovy, self.width, self.height)
+
+    @property
+    def base_from_cam(self) -> np.ndarray:
+        return geo.look_at(self.position, self.target)
+
+    @property
+    def extrinsics(self) -> np.ndarray:
+        """``T_cam_from_base``."""
+        return geo.pose_inv(self.base_from_cam)
+
+    @property
+    def calib(self) -> np.ndarray:
+        return geo.pose_to_calib(self.extrinsics)
+
+    def project(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return geo.project_base_points(points_base, self.extrinsics, self.intrinsics)
+
+
+@dataclass(frozen=True)
+class ViewSpace:
+    """Where free-view cameras are drawn from. All lengths in metres, the robot base frame."""
+
+    name: str
+    boxes: tuple[Box, ...]
+    target: tuple[float, float, float]
+    target_jitter: tuple[float, float, float] = (0.05, 0.05, 0.05)  # half-widths, uniform
+    fovy: tuple[float, float] = (40.0, 50.0)  # degrees, uniform in [lo, hi]
+    description: str = ""
+    _weights: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.boxes:
+            raise BadConfigError(f"view space {self.name!r} has no camera boxes")
+        lo, hi = self.fovy
+        if not 1.0 <= lo <= hi <= 150.0:
+            raise BadConfigError(f"view space {self.name!r}: fovy range {self.fovy} is not in [1, 150] deg")
+        if any(j < 0 for j in self.target_jitter):
+            raise BadConfigError(f"view space {self.name!r}: negative target jitter {self.target_jitter}")
+        vols = np.array([b.volume for b in self.boxes])
+        # A flat box (volume 0, e.g. a fixed height) still gets drawn; weight it by its area.
+        w = np.where(vols > 0, vols, 1e-9) if vols.sum() > 0 else np.ones(len(vols))
+        object.__setattr__(self, "_weights", w / w.sum())
+
+    def sample(self, rng: np.random.Generator, width: int, height: int) -> Camera:
+        """Draw a camera: a box by volume, a point in it, a jittered target, a fovy."""
+        box = self.boxes[int(rng.choice(len(self.boxes), p=self._weights))]
+        pos = box.sample(rng)
+        target = np.asarray(self.target) + rng.uniform(-1.0, 1.0, 3) * np.asarray(self.target_jitter)
+        fovy = float(rng.uniform(*self.fovy))
+        return Camera(position=pos, target=target, fovy=fovy, width=width, height=height)
+
+    def validate(self, workspace: Box, width: int = 96, height: int = 96, margin: float = 0.0) -> None:
+        """Reject a view space whose cameras cannot see ``workspace``.
+
+        Checked at every corner and the centre of every camera box, for the extreme targets
+        and the narrowest fovy: the camera must stand outside the workspace, the whole
+        workspace must be in front of it, and the workspace centre must project inside the
+        image (with ``margin`` as a fraction of the image kept free at the border).
+        """
+        ws_center = workspace.center
+        ws_corners = workspace.corners()
+        jitter = np.asarray(self.target_jitter)
+        targets = [np.asarray(self.target) + s * jitter for s in itertools.product((-1, 1), repeat=3)]
+        for box in self.boxes:
+            for eye in np.vstack([box.corners(), box.center[None]]):
+                if workspace.contains(eye):
+                    raise BadConfigError(
+                        f"view space {self.name!r}: camera position {np.round(eye, 3).tolist()} "
+                        "lies inside the task workspace"
+                    )
+                for target in targets:
+                    if np.linalg.norm(target - eye) < 1e-3:
+                        raise BadConfigError(f"view space {self.name!r}: a camera stands on its look-at target")
+                    cam = Camera(eye, target, self.fovy[0], width, height)
+                    uv, z = cam.project(np.vstack([ws_corners, ws_center[None]]))
+                    if np.any(z[:-1] <= 0.05):
+                        raise BadConfigError(
+                            f"view space {self.name!r}: from {np.round(eye, 3).tolist()} part of the "
+                            "workspace is behind the camera"
+                        )
+                    u, v = uv[-1]
+                    mu, mv = margin * width, margin * height
+                    if not (mu - 0.5 <= u <= width - 0.5 - mu and mv - 0.5 <= v <= height - 0.5 - mv):
+                        raise BadConfigError(
+                            f"view space {self.name!r}: from {np.round(eye, 3).tolist()} looking at "
+                            f"{np.round(target, 3).tolist()} the workspace centre falls outside the image"
+                        )

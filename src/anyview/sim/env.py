@@ -1,0 +1,166 @@
+"""FreeViewEnv: a task seen from a new, calibrated camera every episode.
+
+    env = FreeViewEnv("lift_cube", image_size=96)
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(action)   # action: 9-D, SPEC §3
+
+Observations follow SPEC §3: ``rgb`` uint8 [H,W,3], ``depth`` uint16 mm [H,W], ``state``
+float32 [9], and the camera's ``intrinsics`` [4], ``extrinsics`` (T_cam_from_base) [4,4] and
+``calib`` [7]. One seed fixes the whole episode: object placement, initial arm pose and
+camera come from independent streams of it, so a different view space leaves the objects
+where they were.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from anyview import geometry as geo
+from anyview.errors import BadConfigError, UnknownNameError
+from anyview.sim.camera import Camera, ViewSpace
+from anyview.sim.render import RenderSettings, RgbdRenderer
+from anyview.sim.scene import CONTROL_FREQ, Scene, TaskEnv
+from anyview.sim.tasks import Task, make_task
+
+STATE_DIM = 9
+ACTION_DIM = 9
+CALIB_DIM = 7
+
+# The gripper works pointing down, where q and -q of its quaternion both have w near 0.
+# States take the sign nearest this reference so they stay continuous there.
+STATE_QUAT_REF = np.array([0.0, 1.0, 0.0, 0.0])
+
+
+class FreeViewEnv:
+    """A robosuite task with a free-view RGB-D camera and SPEC §3 observations and actions."""
+
+    def __init__(
+        self,
+        task: str | Task,
+        image_size: int | tuple[int, int] = 96,
+        view_space: str | ViewSpace = "default",
+        render: RenderSettings | None = None,
+        init_joint_noise: float = 0.02,
+    ):
+        self.task = make_task(task) if isinstance(task, str) else task
+        if isinstance(image_size, int):
+            image_size = (image_size, image_size)
+        self.height, self.width = (int(s) for s in image_size)
+        if not (8 <= self.width <= 2048 and 8 <= self.height <= 2048):
+            raise BadConfigError(f"image size must be 8-2048 px, got {self.height}x{self.width}")
+        self.view_spaces = self.task.view_spaces()
+        self.view_space = self._resolve_view_space(view_space)
+        self.init_joint_noise = float(init_joint_noise)
+
+        self._rs = TaskEnv(self.task)
+        self._rs.reset()
+        self.scene = Scene(self._rs)
+        self.renderer = RgbdRenderer(self.scene.model, self.width, self.height, render)
+        self._substeps = int(round(self._rs.control_timestep / self._rs.model_timestep))
+        robot = self._rs.robots[0]
+        self._arm_qpos_adr = np.array(robot._ref_joint_pos_indexes)
+        self._init_qpos = self.scene.data.qpos[self._arm_qpos_adr].copy()
+        self.camera: Camera | None = None
+        self.expert = None
+        self.t = 0
+
+    # ------------------------------------------------------------------ setup
+    def _resolve_view_space(self, view_space: str | ViewSpace) -> ViewSpace:
+        if isinstance(view_space, ViewSpace):
+            vs = view_space
+        elif view_space in self.view_spaces:
+            vs = self.view_spaces[view_space]
+        else:
+            raise UnknownNameError("view space", view_space, self.view_spaces, f"for task {self.task.name}")
+        vs.validate(self.task.workspace, self.width, self.height)
+        return vs
+
+    @property
+    def max_steps(self) -> int:
+        return self.task.max_steps
+
+    @property
+    def fps(self) -> int:
+        return CONTROL_FREQ
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed: int, camera: Camera | None = None) -> tuple[dict, dict]:
+        """Start the episode of ``seed``; ``camera`` overrides the sampled viewpoint."""
+        scene_ss, robot_ss, camera_ss = np.random.SeedSequence(int(seed)).spawn(3)
+        self._rs.reset()  # mj_resetData + robot to its home pose + controller reset
+        s = self.scene
+        q0 = self._init_qpos + np.random.default_rng(robot_ss).uniform(-1, 1, len(self._init_qpos)) * self.init_joint_noise
+        s.data.qpos[self._arm_qpos_adr] = q0
+        self.task.reset(s, np.random.default_rng(scene_ss))
+        s.forward()
+        self._rs.robots[0].composite_controller.reset()
+        self.camera = camera or self.view_space.sample(np.random.default_rng(camera_ss), self.width, self.height)
+        s.set_camera(self.camera.base_from_cam, self.camera.fovy)
+        s.forward()
+        self.seed, self.t = int(seed), 0
+        self.expert = self.task.expert(s, np.random.default_rng(scene_ss.spawn(1)[0]))
+        return self.observe(), {"seed": self.seed, "success": False, "failure": False}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (ACTION_DIM,):
+            raise BadConfigError(f"action must have shape ({ACTION_DIM},), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise BadConfigError(f"action contains NaN or inf: {a}")
+        rs_action = self._to_robosuite(a)
+        policy_step = True
+        sim = self._rs.sim
+        for _ in range(self._substeps):
+            sim.step1()
+            self._rs._pre_action(rs_action, policy_step)
+            sim.step2()
+            policy_step = False
+        self.scene.forward()  # make positions, sites and contacts agree with the new state
+        self.t += 1
+        success = self.task.success(self.scene)
+        failure = (not success) and self.task.failure(self.scene)
+        truncated = self.t >= self.task.max_steps and not (success or failure)
+        info = {"seed": self.seed, "success": success, "failure": failure, "t": self.t}
+        return self.observe(), float(success), success or failure, truncated, info
+
+    def _to_robosuite(self, a: np.ndarray) -> np.ndarray:
+        # OSC in absolute mode takes [pos, axis-angle] in the base frame; each finger's
+        # position actuator takes a command in [-1, 1] mapped linearly onto its ctrl range.
+        quat = geo.quat_normalize(a[3:7])
+        lo, hi = self.scene.finger_range[:, 0], self.scene.finger_range[:, 1]
+        fingers = np.clip(2.0 * (a[7:9] - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+        return np.concatenate([a[:3], geo.quat_to_rotvec(quat), fingers])
+
+    # ------------------------------------------------------------------ observation
+    def state(self) -> np.ndarray:
+        eef = self.scene.eef_pose()
+        q = geo.mat_to_quat(eef[:3, :3])
+        if np.dot(q, STATE_QUAT_REF) < 0:
+            q = -q
+        return np.concatenate([eef[:3, 3], q, self.scene.finger_qpos()]).astype(np.float32)
+
+    def observe(self) -> dict:
+        rgb, depth_m = self.renderer.render(self.scene.data, self.scene.camera_id)
+        cam = self.camera
+        return {
+            "rgb": rgb,
+            "depth": geo.depth_to_mm(depth_m),
+            "state": self.state(),
+            "intrinsics": cam.intrinsics.astype(np.float32),
+            "extrinsics": cam.extrinsics.astype(np.float32),
+            "calib": cam.calib.astype(np.float32),
+        }
+
+    def segmentation(self) -> np.ndarray:
+        """Geom id per pixel of the current frame (for tests and framing checks)."""
+        return self.renderer.render_segmentation(self.scene.data, self.scene.camera_id)
+
+    def close(self) -> None:
+        self.renderer.close()
+        self._rs.close()
+
+    def __enter__(self) -> FreeViewEnv:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

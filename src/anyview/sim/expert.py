@@ -1,0 +1,57 @@
+"""Scripted experts from waypoints: absolute targets fed to the OSC controller at 10 Hz."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from anyview import geometry as geo
+from anyview.sim.tasks.base import Expert
+
+GRIPPER_OPEN = np.array([0.04, -0.04])  # finger joint targets (left, right), metres
+GRIPPER_CLOSED = np.array([0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    pos: np.ndarray  # (3,) tool point, base frame
+    quat: np.ndarray  # (4,) wxyz, base frame
+    fingers: np.ndarray  # (2,) finger joint targets
+    hold: int = 0  # extra control steps to stay here (e.g. while the fingers close)
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
+    q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
+    if np.dot(q0, q1) < 0:
+        q1 = -q1
+    rel = geo.quat_mul(geo.quat_conj(q0), q1)
+    return geo.quat_mul(q0, geo.quat_from_rotvec(s * geo.quat_to_rotvec(rel)))
+
+
+class WaypointExpert(Expert):
+    """Moves the commanded target along straight segments at a bounded speed.
+
+    The whole plan is laid out when the expert is made, from the episode's start state, so
+    the action sequence depends on nothing but the scene seed.
+    """
+
+    def __init__(self, start: np.ndarray, waypoints: list[Waypoint], speed: float = 0.03, turn: float = 0.25):
+        # speed: metres per 0.1 s step; turn: radians per step.
+        plan = []
+        pos, quat, fingers = start[:3], start[3:7], start[7:9]
+        for wp in waypoints:
+            ang = np.linalg.norm(geo.quat_to_rotvec(geo.quat_mul(geo.quat_conj(quat), wp.quat)))
+            n = max(1, int(np.ceil(max(np.linalg.norm(wp.pos - pos) / speed, ang / turn))))
+            for k in range(1, n + 1):
+                s = k / n
+                plan.append(np.concatenate([pos + s * (wp.pos - pos), slerp(quat, wp.quat, s), wp.fingers]))
+            plan.extend([plan[-1]] * wp.hold)
+            pos, quat, fingers = wp.pos, wp.quat, wp.fingers
+        self.plan = np.asarray(plan, dtype=np.float64)
+        self.t = 0
+
+    def act(self, obs: dict) -> np.ndarray:
+        a = self.plan[min(self.t, len(self.plan) - 1)]
+        self.t += 1
+        return a.copy()

@@ -1,0 +1,111 @@
+"""Offscreen RGB-D (and segmentation) rendering of one MuJoCo camera.
+
+``mujoco.Renderer`` draws the scene once for colour and again for depth; we draw it once and
+read both buffers, which halves the cost on a CPU (Mesa llvmpipe). Images come out in the
+conventions of SPEC §3: row 0 at the top, depth as z-depth along the optical axis in metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """What the renderer draws. The defaults are the fast, faithful choice measured in
+    ``benchmarks/sim_speed.py``: same geometry, materials and lighting as robosuite, without
+    the effects that cost most on a CPU rasteriser."""
+
+    shadows: bool = False  # a second pass from each light: ~3.5x the frame time on llvmpipe
+    reflections: bool = False  # mirrored table pass: ~2x; the table is barely reflective
+    msaa_samples: int = 0  # 4x MSAA: ~1.5x; softens edges only
+    visual_groups: tuple[int, ...] = (1, 2)  # robosuite: visual geoms in 1 (and 2); 0 is collision
+
+
+class RgbdRenderer:
+    """Renders RGB + depth of one camera of ``model`` in a single pass."""
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, settings: RenderSettings | None = None):
+        self.model = model
+        self.width, self.height = int(width), int(height)
+        self.settings = settings or RenderSettings()
+        s = self.settings
+        # These are read when the GL context is made; set them on the model first.
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        model.vis.quality.offsamples = s.msaa_samples
+        self._gl = mujoco.GLContext(max(self.width, 1), max(self.height, 1))
+        self._gl.make_current()
+        self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
+        self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._scene = mujoco.MjvScene(model, maxgeom=4000)
+        self._opt = mujoco.MjvOption()
+        self._opt.geomgroup[:] = 0
+        for g in s.visual_groups:
+            self._opt.geomgroup[g] = 1
+        self._opt.sitegroup[:] = 0  # robosuite's sites (grip markers) are debug decor, not scene
+        self._cam = mujoco.MjvCamera()
+        self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
+        self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        self._depth = np.empty((self.height, self.width), dtype=np.float32)
+
+    def _draw(self, data: mujoco.MjData, camera_id: int, segment: bool) -> None:
+        self._gl.make_current()
+        self._cam.fixedcamid = camera_id
+        mujoco.mjv_updateScene(self.model, data, self._opt, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        flags = self._scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.settings.shadows and not segment
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self.settings.reflections and not segment
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = segment
+        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = segment
+        mujoco.mjr_render(self._rect, self._scene, self._ctx)
+
+    def render(self, data: mujoco.MjData, camera_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(rgb uint8 [H,W,3], depth float32 [H,W] metres; inf where nothing was hit)``."""
+        self._draw(data, camera_id, segment=False)
+        mujoco.mjr_readPixels(self._rgb, self._depth, self._rect, self._ctx)
+        return np.flipud(self._rgb).copy(), self._linear_depth(np.flipud(self._depth))
+
+    def render_segmentation(self, data: mujoco.MjData, camera_id: int) -> np.ndarray:
+        """Geom id per pixel (int32 [H,W]), -1 where no geom was hit."""
+        self._draw(data, camera_id, segment=True)
+        mujoco.mjr_readPixels(self._rgb, None, self._rect, self._ctx)
+        rgb = np.flipud(self._rgb).astype(np.int64)
+        segid = rgb[..., 0] + (rgb[..., 1] << 8) + (rgb[..., 2] << 16)  # 0 = background
+        lut = np.full(self._scene.ngeom + 1, -1, dtype=np.int32)
+        for i in range(self._scene.ngeom):
+            g = self._scene.geoms[i]
+            if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                lut[g.segid + 1] = g.objid
+        return lut[np.clip(segid, 0, len(lut) - 1)]
+
+    def _linear_depth(self, buf: np.ndarray) -> np.ndarray:
+        # MuJoCo renders with reversed z (1 at the near plane, 0 at the far plane); undo
+        # its perspective matrix in float64 to get metric z-depth along the optical axis.
+        extent = self.model.stat.extent
+        near = float(self.model.vis.map.znear * extent)
+        far = float(self.model.vis.map.zfar * extent)
+        zb = buf.astype(np.float64)
+        with np.errstate(divide="ignore"):
+            depth = near * far / (near + zb * (far - near))
+        depth[zb <= 0.0] = np.inf  # the far plane: nothing there
+        return depth.astype(np.float32)
+
+    def close(self) -> None:
+        if self._ctx is not None:
+            self._ctx.free()
+            self._ctx = None
+        if self._gl is not None:
+            self._gl.free()
+            self._gl = None
+
+    def __del__(self) -> None:  # GL resources are not freed by the garbage collector
+        try:
+            self.close()
+        except Exception:
+            pass
