@@ -7,10 +7,24 @@ conventions of SPEC §3: row 0 at the top, depth as z-depth along the optical ax
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+
+
+def _gl_context(width: int, height: int):
+    # mujoco.GLContext is fixed when mujoco is first imported; if that happened before
+    # anyview set MUJOCO_GL (a user imported mujoco first), pick the backend ourselves.
+    backend = os.environ.get("MUJOCO_GL", "glfw").lower()
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    else:
+        from mujoco.glfw import GLContext
+    return GLContext(width, height)
 
 
 @dataclass(frozen=True)
@@ -37,7 +51,7 @@ class RgbdRenderer:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         model.vis.quality.offsamples = s.msaa_samples
-        self._gl = mujoco.GLContext(max(self.width, 1), max(self.height, 1))
+        self._gl = _gl_context(self.width, self.height)
         self._gl.make_current()
         self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
