@@ -41,6 +41,7 @@ class FreeViewEnv:
         view_space: str | ViewSpace = "default",
         render: RenderSettings | None = None,
         init_joint_noise: float = 0.02,
+        mesh_max_faces: int | None = 2000,
     ):
         self.task = make_task(task) if isinstance(task, str) else task
         if isinstance(image_size, int):
@@ -52,7 +53,7 @@ class FreeViewEnv:
         self.view_space = self._resolve_view_space(view_space)
         self.init_joint_noise = float(init_joint_noise)
 
-        self._rs = TaskEnv(self.task)
+        self._rs = TaskEnv(self.task, mesh_max_faces)
         self._rs.reset()
         self.scene = Scene(self._rs)
         self.renderer = RgbdRenderer(self.scene.model, self.width, self.height, render)
@@ -107,8 +108,17 @@ class FreeViewEnv:
             raise BadConfigError(f"action must have shape ({ACTION_DIM},), got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise BadConfigError(f"action contains NaN or inf: {a}")
-        rs_action = self._to_robosuite(a)
-        policy_step = True
+        self.simulate(a)
+        success = self.task.success(self.scene)
+        failure = (not success) and self.task.failure(self.scene)
+        truncated = self.t >= self.task.max_steps and not (success or failure)
+        info = {"seed": self.seed, "success": success, "failure": failure, "t": self.t}
+        return self.observe(), float(success), success or failure, truncated, info
+
+    def simulate(self, action: np.ndarray) -> None:
+        """Physics of one 10 Hz control step (no observation, no checks)."""
+        rs_action = self._to_robosuite(action)
+        policy_step = True  # the controller takes a new goal on the first substep only
         sim = self._rs.sim
         for _ in range(self._substeps):
             sim.step1()
@@ -117,11 +127,6 @@ class FreeViewEnv:
             policy_step = False
         self.scene.forward()  # make positions, sites and contacts agree with the new state
         self.t += 1
-        success = self.task.success(self.scene)
-        failure = (not success) and self.task.failure(self.scene)
-        truncated = self.t >= self.task.max_steps and not (success or failure)
-        info = {"seed": self.seed, "success": success, "failure": failure, "t": self.t}
-        return self.observe(), float(success), success or failure, truncated, info
 
     def _to_robosuite(self, a: np.ndarray) -> np.ndarray:
         # OSC in absolute mode takes [pos, axis-angle] in the base frame; each finger's

@@ -7,7 +7,9 @@ conventions of SPEC §3: row 0 at the top, depth as z-depth along the optical ax
 
 from __future__ import annotations
 
+import atexit
 import os
+import weakref
 from dataclasses import dataclass
 
 import mujoco
@@ -39,6 +41,26 @@ class RenderSettings:
     visual_groups: tuple[int, ...] = (1, 2)  # robosuite: visual geoms in 1 (and 2); 0 is collision
 
 
+_LIVE: weakref.WeakSet = weakref.WeakSet()
+_CLOSE_AT_EXIT = False
+
+
+def _close_all() -> None:
+    # GL contexts left to the interpreter's teardown raise from EGL; free them first.
+    for r in list(_LIVE):
+        r.close()
+
+
+def _track(renderer: RgbdRenderer) -> None:
+    global _CLOSE_AT_EXIT
+    _LIVE.add(renderer)
+    if not _CLOSE_AT_EXIT:
+        # mujoco.egl registers eglTerminate when it makes its first context; exit handlers run
+        # last-in first-out, so registering after that context frees ours while EGL still works.
+        atexit.register(_close_all)
+        _CLOSE_AT_EXIT = True
+
+
 class RgbdRenderer:
     """Renders RGB + depth of one camera of ``model`` in a single pass."""
 
@@ -51,6 +73,8 @@ class RgbdRenderer:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         model.vis.quality.offsamples = s.msaa_samples
+        if s.shadows:  # robosuite's lights cast none by default
+            model.light_castshadow[:] = 1
         self._gl = _gl_context(self.width, self.height)
         self._gl.make_current()
         self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
@@ -67,6 +91,7 @@ class RgbdRenderer:
         self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
         self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self._depth = np.empty((self.height, self.width), dtype=np.float32)
+        _track(self)
 
     def _draw(self, data: mujoco.MjData, camera_id: int, segment: bool) -> None:
         self._gl.make_current()
@@ -111,10 +136,12 @@ class RgbdRenderer:
         return depth.astype(np.float32)
 
     def close(self) -> None:
-        if self._ctx is not None:
+        if getattr(self, "_gl", None) is not None:
+            self._gl.make_current()
+        if getattr(self, "_ctx", None) is not None:
             self._ctx.free()
             self._ctx = None
-        if self._gl is not None:
+        if getattr(self, "_gl", None) is not None:
             self._gl.free()
             self._gl = None
 

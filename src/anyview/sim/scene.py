@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from anyview import geometry as geo
+from anyview.sim.meshes import decimate_visual_meshes
 
 if TYPE_CHECKING:
     from anyview.sim.tasks.base import Task
@@ -67,8 +68,9 @@ def osc_absolute_config() -> dict:
 class TaskEnv(ManipulationEnv):
     """robosuite environment assembled from an anyview task (no cameras, no observables)."""
 
-    def __init__(self, task: Task):
+    def __init__(self, task: Task, mesh_max_faces: int | None = 2000):
         self.task = task
+        self.mesh_max_faces = mesh_max_faces
         super().__init__(
             robots=ROBOT,
             gripper_types=GRIPPER,
@@ -102,6 +104,12 @@ class TaskEnv(ManipulationEnv):
             mujoco_robots=[robot.robot_model],
             mujoco_objects=objects,
         )
+
+    def edit_model_xml(self, xml_str: str) -> str:
+        xml_str = super().edit_model_xml(xml_str)
+        if self.mesh_max_faces:
+            xml_str = decimate_visual_meshes(xml_str, self.mesh_max_faces)
+        return xml_str
 
     def _setup_observables(self) -> OrderedDict:
         return OrderedDict()  # FreeViewEnv builds its own observation
