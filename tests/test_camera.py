@@ -1,0 +1,72 @@
+"""View spaces: sampling stays in its boxes, follows volume, is seeded; bad spaces are refused."""
+
+import numpy as np
+import pytest
+
+from anyview import geometry as geo
+from anyview.errors import BadConfigError
+from anyview.sim.camera import Box, ViewSpace
+
+
+def two_box_space():
+    # like pull_drawer's |y| 3-5: two boxes, the second three times the volume of the first
+    return ViewSpace(
+        "sides",
+        (Box((0.0, -5.0, 1.5), (1.0, -4.0, 2.5)), Box((0.0, 3.0, 1.5), (1.0, 4.5, 3.5))),
+        target=(0.5, 0.0, 0.0),
+        target_jitter=(0.1, 0.1, 0.0),
+        fovy=(30.0, 40.0),
+    )
+
+
+def test_samples_lie_in_the_boxes_and_follow_volume():
+    vs = two_box_space()
+    rng = np.random.default_rng(0)
+    cams = [vs.sample(rng, 64, 48) for _ in range(2000)]
+    in_first = np.array([vs.boxes[0].contains(c.position) for c in cams])
+    in_second = np.array([vs.boxes[1].contains(c.position) for c in cams])
+    assert np.all(in_first ^ in_second)
+    assert in_second.mean() == pytest.approx(0.75, abs=0.03)
+    targets = np.array([c.target for c in cams])
+    assert np.all(np.abs(targets - [0.5, 0.0, 0.0]) <= [0.1 + 1e-12, 0.1 + 1e-12, 1e-12])
+    fovy = np.array([c.fovy for c in cams])
+    assert fovy.min() >= 30.0 and fovy.max() <= 40.0
+
+
+def test_sampling_is_seeded():
+    vs = two_box_space()
+    a = vs.sample(np.random.default_rng(7), 96, 96)
+    b = vs.sample(np.random.default_rng(7), 96, 96)
+    np.testing.assert_array_equal(a.calib, b.calib)
+    c = vs.sample(np.random.default_rng(8), 96, 96)
+    assert not np.allclose(a.calib, c.calib)
+
+
+def test_camera_calibration_is_consistent():
+    cam = two_box_space().sample(np.random.default_rng(3), 80, 60)
+    np.testing.assert_allclose(geo.calib_to_pose(cam.calib), cam.extrinsics, atol=1e-12)
+    np.testing.assert_allclose(cam.extrinsics @ cam.base_from_cam, np.eye(4), atol=1e-12)
+    uv, z = cam.project(cam.target)
+    np.testing.assert_allclose(uv, [39.5, 29.5], atol=1e-9)  # the target is at the image centre
+    assert z > 0
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(boxes=()),
+        dict(fovy=(60.0, 40.0)),
+        dict(fovy=(0.0, 40.0)),
+        dict(target_jitter=(-0.1, 0.0, 0.0)),
+    ],
+)
+def test_bad_view_spaces_are_refused(kwargs):
+    base = dict(name="bad", boxes=(Box((1, -1, 1), (2, 1, 2)),), target=(0.5, 0, 0))
+    base.update(kwargs)
+    with pytest.raises(BadConfigError):
+        ViewSpace(**base)
+
+
+def test_bad_box_is_refused():
+    with pytest.raises(BadConfigError):
+        Box((1.0, 0.0, 0.0), (0.0, 1.0, 1.0))

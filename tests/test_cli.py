@@ -1,0 +1,54 @@
+"""The command line as a user runs it: listings, pictures, and one-line errors."""
+
+import subprocess
+import sys
+
+import cv2
+
+ANYVIEW = [sys.executable, "-m", "anyview"]
+
+
+def run(*args):
+    return subprocess.run([*ANYVIEW, *args], capture_output=True, text=True, timeout=300)
+
+
+def test_tasks_lists_names_and_descriptions():
+    r = run("tasks")
+    assert r.returncode == 0
+    lines = r.stdout.strip().splitlines()
+    assert any(line.split()[0] == "lift_cube" and len(line.split()) > 2 for line in lines)
+
+
+def test_unknown_task_is_one_clear_line():
+    r = run("gallery", "--task", "nope", "--out", "x.png")
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "unknown task 'nope'" in err[0] and "lift_cube" in err[0]
+
+
+def test_unknown_view_space_lists_the_valid_ones(tmp_path):
+    out = tmp_path / "g.png"
+    r = run("gallery", "--task", "lift_cube", "--view-space", "y9", "--out", str(out))
+    assert r.returncode == 2 and "valid view spaces: default, paper" in r.stderr
+    assert not out.exists()
+
+
+def test_gallery_writes_a_grid(tmp_path):
+    out = tmp_path / "g.png"
+    r = run("gallery", "--task", "lift_cube", "--out", str(out), "--n", "3", "--cols", "2", "--image-size", "48", "--scale", "1")
+    assert r.returncode == 0, r.stderr
+    img = cv2.imread(str(out))
+    assert img.shape == (2 * 50, 2 * 50, 3)  # 2x2 tiles of 48 px with a 1 px border each
+    assert img[:50, :50].std() > 10  # a real picture, not a blank tile
+
+
+def test_unbuilt_commands_say_so():
+    r = run("generate", "--task", "lift_cube", "--episodes", "1", "--out", "x.zarr")
+    assert r.returncode == 2 and "not implemented yet" in r.stderr
+
+
+def test_help_explains_every_flag():
+    r = run("gallery", "--help")
+    assert r.returncode == 0
+    for flag in ("--task", "--out", "--view-space", "--n", "--cols", "--seed", "--image-size", "--scale", "--no-axes"):
+        assert flag in r.stdout
