@@ -26,10 +26,10 @@ import anyview  # noqa: F401  (headless GL before mujoco)
 import numpy as np
 
 
-def _env(size, settings=None):
+def _env(size, settings=None, mesh_max_faces=2000):
     from anyview.sim.env import FreeViewEnv
 
-    return FreeViewEnv("lift_cube", image_size=size, render=settings)
+    return FreeViewEnv("lift_cube", image_size=size, render=settings, mesh_max_faces=mesh_max_faces)
 
 
 def _run_steps(env, steps, render=True, seed=0):
@@ -148,6 +148,7 @@ def main(argv=None):
 
     variants = {
         "default (no shadows, no reflections, no MSAA)": RenderSettings(),
+        "default, robosuite's full meshes (no decimation)": (RenderSettings(), None),
         "msaa4": RenderSettings(msaa_samples=4),
         "reflections": RenderSettings(reflections=True),
         "shadows": RenderSettings(shadows=True),
@@ -155,7 +156,8 @@ def main(argv=None):
     }
     result["render_settings_96px"] = {}
     for name, settings in variants.items():
-        env = _env(96, settings)
+        settings, faces = settings if isinstance(settings, tuple) else (settings, 2000)
+        env = _env(96, settings, faces)
         _run_steps(env, 10)
         row = {"rgbd_frames_per_s": _render_rate(env, args.steps), "steps_per_s_1proc": args.steps / _run_steps(env, args.steps)}
         env.close()
