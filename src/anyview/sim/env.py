@@ -42,6 +42,7 @@ class FreeViewEnv:
         render: RenderSettings | None = None,
         init_joint_noise: float = 0.02,
         mesh_max_faces: int | None = 2000,
+        images: bool = True,
     ):
         self.task = make_task(task) if isinstance(task, str) else task
         if isinstance(image_size, int):
@@ -52,6 +53,7 @@ class FreeViewEnv:
         self.view_spaces = self.task.view_spaces()
         self.view_space = self._resolve_view_space(view_space)
         self.init_joint_noise = float(init_joint_noise)
+        self.images = images  # False: observations without rgb/depth (scripted experts, checks)
 
         self._rs = TaskEnv(self.task, mesh_max_faces)
         self._rs.reset()
@@ -145,16 +147,17 @@ class FreeViewEnv:
         return np.concatenate([eef[:3, 3], q, self.scene.finger_qpos()]).astype(np.float32)
 
     def observe(self) -> dict:
-        rgb, depth_m = self.renderer.render(self.scene.data, self.scene.camera_id)
         cam = self.camera
-        return {
-            "rgb": rgb,
-            "depth": geo.depth_to_mm(depth_m),
+        obs = {
             "state": self.state(),
             "intrinsics": cam.intrinsics.astype(np.float32),
             "extrinsics": cam.extrinsics.astype(np.float32),
             "calib": cam.calib.astype(np.float32),
         }
+        if self.images:
+            rgb, depth_m = self.renderer.render(self.scene.data, self.scene.camera_id)
+            obs["rgb"], obs["depth"] = rgb, geo.depth_to_mm(depth_m)
+        return obs
 
     def segmentation(self) -> np.ndarray:
         """Geom id per pixel of the current frame (for tests and framing checks)."""

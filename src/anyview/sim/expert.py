@@ -13,6 +13,12 @@ GRIPPER_OPEN = np.array([0.04, -0.04])  # finger joint targets (left, right), me
 GRIPPER_CLOSED = np.array([0.0, 0.0])
 
 
+def start_state(scene) -> np.ndarray:
+    """The 9-D state (tool-point pose, fingers) an expert's plan starts from."""
+    eef = scene.eef_pose()
+    return np.concatenate([eef[:3, 3], geo.mat_to_quat(eef[:3, :3]), scene.finger_qpos()])
+
+
 @dataclass(frozen=True)
 class Waypoint:
     pos: np.ndarray  # (3,) tool point, base frame

@@ -26,6 +26,6 @@ def make_task(name: str) -> Task:
 
 
 # Importing a task module registers it.
-from anyview.sim.tasks import lift_cube  # noqa: E402,F401
+from anyview.sim.tasks import lift_cube, pick_cube  # noqa: E402,F401
 
 __all__ = ["TASKS", "Expert", "KeyPoint", "Task", "make_task", "register", "task_names"]

@@ -1,35 +1,71 @@
 """The simple scene: a table and a red cube to lift. It exists so the simulator, the dataset and
-the policies run end to end; the paper's eight tasks build on the same pieces."""
+the policies run end to end with the smallest possible task."""
 
 from __future__ import annotations
 
 import numpy as np
 from robosuite.models.objects import BoxObject
 
-from anyview import geometry as geo
 from anyview.sim.camera import Box, ViewSpace
-from anyview.sim.expert import GRIPPER_CLOSED, GRIPPER_OPEN, Waypoint, WaypointExpert
+from anyview.sim.expert import GRIPPER_CLOSED, GRIPPER_OPEN, Waypoint, WaypointExpert, start_state
 from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
 from anyview.sim.tasks.base import KeyPoint, Task
+from anyview.sim.tasks.common import TABLE_CENTER_X, TABLE_TOP_Z, body_yaw, down, grasp_yaw, yaw_quat
 
-# Base-frame landmarks. robosuite puts the Panda's base 0.56 m behind the centre of a 0.8 m
-# table, 0.112 m above its top.
-TABLE_CENTER_X = 0.56
-TABLE_TOP_Z = -0.112
 CUBE_HALF = 0.02
 
 
-def yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+class CubeTask(Task):
+    """A cube on the table to grasp and lift; subclasses choose colours and placement."""
+
+    workspace = Box(lo=(0.3, -0.3, TABLE_TOP_Z), hi=(0.8, 0.3, 0.25))
+    place_x = (-0.12, 0.12)  # offsets from the table centre
+    place_y = (-0.15, 0.15)
+    lift = 0.04  # success: the cube's bottom this far above the table
+
+    def build(self, arena) -> list:
+        self.cube = BoxObject(name="cube", size=[CUBE_HALF] * 3, rgba=[0.85, 0.1, 0.1, 1.0], density=500)
+        return [self.cube]
+
+    def reset(self, scene: Scene, rng: np.random.Generator) -> None:
+        x = TABLE_CENTER_X + rng.uniform(*self.place_x)
+        y = rng.uniform(*self.place_y)
+        yaw = rng.uniform(-np.pi / 4, np.pi / 4)
+        scene.set_free_body(self.cube.joints[0], np.array([x, y, TABLE_TOP_Z + CUBE_HALF + 1e-3]), yaw_quat(yaw))
+
+    def cube_pos(self, scene: Scene) -> np.ndarray:
+        return scene.body_pos(self.cube.root_body)
+
+    def success(self, scene: Scene) -> bool:
+        return bool(self.cube_pos(scene)[2] > TABLE_TOP_Z + CUBE_HALF + self.lift)
+
+    def key_points(self, scene: Scene) -> dict[str, KeyPoint]:
+        gripper = scene.env.robots[0].gripper["right"]
+        return {
+            "cube": KeyPoint(self.cube_pos(scene), (self.cube.root_body,)),
+            "gripper": KeyPoint(scene.eef_pose()[:3, 3], (gripper.root_body,)),
+        }
+
+    def expert(self, scene: Scene, rng: np.random.Generator) -> WaypointExpert:
+        c = self.cube_pos(scene)
+        q = down(grasp_yaw(body_yaw(scene, self.cube.root_body)))
+        return WaypointExpert(
+            start_state(scene),
+            [
+                Waypoint(c + [0, 0, 0.10], q, GRIPPER_OPEN),
+                Waypoint(c + [0, 0, 0.0], q, GRIPPER_OPEN, hold=2),
+                Waypoint(c + [0, 0, 0.0], q, GRIPPER_CLOSED, hold=4),
+                Waypoint(c + [0, 0, self.lift + 0.11], q, GRIPPER_CLOSED, hold=10),
+            ],
+        )
 
 
 @register
-class LiftCube(Task):
+class LiftCube(CubeTask):
     name = "lift_cube"
     description = "simple scene: lift a red cube off the table (a smoke test for the simulator)"
     max_steps = 60
-    workspace = Box(lo=(0.3, -0.3, TABLE_TOP_Z), hi=(0.8, 0.3, 0.25))
 
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.5, 0.0, 0.03)  # between the cube area and the gripper's home
@@ -51,45 +87,3 @@ class LiftCube(Task):
                 description="the paper's pick-cube box (x 1.8-2.5, |y|<1, z 2-3), narrower lens",
             ),
         }
-
-    def build(self, arena) -> list:
-        self.cube = BoxObject(name="cube", size=[CUBE_HALF] * 3, rgba=[0.85, 0.1, 0.1, 1.0], density=500)
-        return [self.cube]
-
-    def reset(self, scene: Scene, rng: np.random.Generator) -> None:
-        x = TABLE_CENTER_X + rng.uniform(-0.12, 0.12)
-        y = rng.uniform(-0.15, 0.15)
-        yaw = rng.uniform(-np.pi / 4, np.pi / 4)
-        scene.set_free_body(self.cube.joints[0], np.array([x, y, TABLE_TOP_Z + CUBE_HALF + 1e-3]), yaw_quat(yaw))
-
-    def cube_pose(self, scene: Scene) -> np.ndarray:
-        return scene.body_pose(self.cube.root_body)
-
-    def success(self, scene: Scene) -> bool:
-        return bool(self.cube_pose(scene)[2, 3] > TABLE_TOP_Z + CUBE_HALF + 0.04)
-
-    def key_points(self, scene: Scene) -> dict[str, KeyPoint]:
-        gripper = scene.env.robots[0].gripper["right"]
-        return {
-            "cube": KeyPoint(self.cube_pose(scene)[:3, 3], (self.cube.root_body,)),
-            "gripper": KeyPoint(scene.eef_pose()[:3, 3], (gripper.root_body,)),
-        }
-
-    def expert(self, scene: Scene, rng: np.random.Generator) -> WaypointExpert:
-        eef = scene.eef_pose()
-        start = np.concatenate([eef[:3, 3], geo.mat_to_quat(eef[:3, :3]), scene.finger_qpos()])
-        cube = self.cube_pose(scene)
-        # The cube looks the same every 90 deg: turn the gripper by the smallest such yaw.
-        cube_yaw = np.arctan2(cube[1, 0], cube[0, 0])
-        yaw = (cube_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
-        down = geo.quat_mul(yaw_quat(yaw), start[3:7])
-        c = cube[:3, 3]
-        return WaypointExpert(
-            start,
-            [
-                Waypoint(c + [0, 0, 0.10], down, GRIPPER_OPEN),
-                Waypoint(c + [0, 0, 0.0], down, GRIPPER_OPEN, hold=2),
-                Waypoint(c + [0, 0, 0.0], down, GRIPPER_CLOSED, hold=4),
-                Waypoint(c + [0, 0, 0.15], down, GRIPPER_CLOSED, hold=10),
-            ],
-        )

@@ -1,0 +1,51 @@
+"""Pick Cube (paper A.1 a): pick up a cube of a random colour from a random place."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from anyview.sim.camera import Box, ViewSpace
+from anyview.sim.scene import Scene
+from anyview.sim.tasks import register
+from anyview.sim.tasks.common import PALETTE, set_rgba, y_ablation_spaces
+from anyview.sim.tasks.lift_cube import CubeTask
+
+COLOURS = list(PALETTE)
+
+
+@register
+class PickCube(CubeTask):
+    name = "pick_cube"
+    description = "pick up a cube of random colour from a random place on the table"
+    max_steps = 70
+    place_x = (-0.15, 0.15)
+    place_y = (-0.2, 0.2)
+    lift = 0.08
+
+    def reset(self, scene: Scene, rng: np.random.Generator) -> None:
+        super().reset(scene, rng)
+        self.colour = COLOURS[int(rng.integers(len(COLOURS)))]
+        set_rgba(scene, self.cube.root_body, PALETTE[self.colour])
+
+    def view_spaces(self) -> dict[str, ViewSpace]:
+        target = (0.52, 0.0, 0.0)
+        paper = ViewSpace(
+            name="paper",
+            boxes=(Box(lo=(1.8, -1.0, 2.0), hi=(2.5, 1.0, 3.0)),),
+            target=target,
+            target_jitter=(0.05, 0.05, 0.03),
+            fovy=(20.0, 24.0),
+            description="the paper's box: x 1.8-2.5, y -1-1, z 2-3 m, with a narrow lens",
+        )
+        return {
+            "default": ViewSpace(
+                name="default",
+                boxes=(Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8)),),
+                target=target,
+                target_jitter=(0.05, 0.05, 0.03),
+                fovy=(45.0, 50.0),
+                description="in front of the table, 0.8-1.4 m from the workspace",
+            ),
+            "paper": paper,
+            **y_ablation_spaces(paper),
+        }

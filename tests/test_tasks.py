@@ -1,0 +1,61 @@
+"""Every registered task: its expert succeeds, doing nothing fails, and the default view space
+keeps the gripper and all task objects in the picture."""
+
+import numpy as np
+import pytest
+
+from anyview import geometry as geo
+from anyview.sim.env import FreeViewEnv
+from anyview.sim.tasks import TASKS, make_task, task_names
+
+
+@pytest.fixture(scope="module", params=task_names())
+def env(request):
+    e = FreeViewEnv(request.param, image_size=96, images=False)
+    yield e
+    e.close()
+
+
+def run(env, seed, policy):
+    obs, info = env.reset(seed)
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(policy(obs))
+        done = term or trunc
+    return info
+
+
+def test_expert_succeeds(env):
+    for seed in (0, 1):
+        info = run(env, seed, lambda obs: env.expert.act(obs))
+        assert info["success"], f"{env.task.name}: expert failed on seed {seed} after {info['t']} steps"
+
+
+def test_doing_nothing_fails(env):
+    obs, _ = env.reset(7)
+    hold = obs["state"].astype(np.float64)
+    info = run(env, 7, lambda obs: hold)
+    assert not info["success"]
+
+
+def test_default_view_space_frames_the_task(env):
+    seeds = range(1000, 1040)
+    inside = []
+    for seed in seeds:
+        obs, _ = env.reset(seed)
+        pts = np.array([kp.position for kp in env.task.key_points(env.scene).values()])
+        uv, z = geo.project_base_points(pts, obs["extrinsics"], obs["intrinsics"])
+        w, h = env.width, env.height
+        inside.append(bool(np.all((z > 0) & (uv[:, 0] >= 1) & (uv[:, 0] <= w - 2) & (uv[:, 1] >= 1) & (uv[:, 1] <= h - 2))))
+    assert np.mean(inside) >= 0.95, f"{env.task.name}: all key points in frame for only {np.mean(inside):.0%} of views"
+
+
+def test_every_task_has_default_and_paper_view_spaces():
+    for name in task_names():
+        spaces = make_task(name).view_spaces()
+        assert "default" in spaces and "paper" in spaces, name
+        for vs in spaces.values():
+            vs.validate(TASKS[name].workspace)
+    for name in ("pick_cube", "classify_fruits"):
+        if name in TASKS:
+            assert {"y0.5", "y1", "y2"} <= set(make_task(name).view_spaces())
