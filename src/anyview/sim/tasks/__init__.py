@@ -25,7 +25,16 @@ def make_task(name: str) -> Task:
     return TASKS[name]()
 
 
-# Importing a task module registers it.
-from anyview.sim.tasks import lift_cube, pick_cube  # noqa: E402,F401
+def _load_all() -> None:
+    # Every module in this package except the shared ones defines and registers tasks.
+    import importlib
+    import pkgutil
+
+    for m in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+        if m.name not in ("base", "common"):
+            importlib.import_module(f"{__name__}.{m.name}")
+
+
+_load_all()
 
 __all__ = ["TASKS", "Expert", "KeyPoint", "Task", "make_task", "register", "task_names"]
