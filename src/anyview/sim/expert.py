@@ -25,6 +25,7 @@ class Waypoint:
     quat: np.ndarray  # (4,) wxyz, base frame
     fingers: np.ndarray  # (2,) finger joint targets
     hold: int = 0  # extra control steps to stay here (e.g. while the fingers close)
+    settle: float | None = None  # wait here until the tool point is this close (metres)
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
@@ -38,26 +39,47 @@ def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
 class WaypointExpert(Expert):
     """Moves the commanded target along straight segments at a bounded speed.
 
-    The whole plan is laid out when the expert is made, from the episode's start state, so
-    the action sequence depends on nothing but the scene seed.
+    The plan is laid out when the expert is made, from the episode's start state. At a
+    waypoint with ``settle`` (metres) the expert also waits until the tool point is within
+    that distance of it (at most ``max_wait`` steps): the OSC controller lags its target by a
+    few centimetres after a fast move, which matters before a grasp.
     """
 
-    def __init__(self, start: np.ndarray, waypoints: list[Waypoint], speed: float = 0.03, turn: float = 0.25):
+    def __init__(
+        self,
+        start: np.ndarray,
+        waypoints: list[Waypoint],
+        speed: float = 0.03,
+        turn: float = 0.25,
+        max_wait: int = 8,
+    ):
         # speed: metres per 0.1 s step; turn: radians per step.
-        plan = []
-        pos, quat, fingers = start[:3], start[3:7], start[7:9]
+        plan, ends = [], []
+        pos, quat = start[:3], start[3:7]
         for wp in waypoints:
             ang = np.linalg.norm(geo.quat_to_rotvec(geo.quat_mul(geo.quat_conj(quat), wp.quat)))
             n = max(1, int(np.ceil(max(np.linalg.norm(wp.pos - pos) / speed, ang / turn))))
             for k in range(1, n + 1):
                 s = k / n
                 plan.append(np.concatenate([pos + s * (wp.pos - pos), slerp(quat, wp.quat, s), wp.fingers]))
+                ends.append(None)
+            ends[-1] = wp.settle
             plan.extend([plan[-1]] * wp.hold)
-            pos, quat, fingers = wp.pos, wp.quat, wp.fingers
+            ends.extend([None] * wp.hold)
+            pos, quat = wp.pos, wp.quat
         self.plan = np.asarray(plan, dtype=np.float64)
+        self.ends = ends
+        self.max_wait = max_wait
         self.t = 0
+        self._waited = 0
 
     def act(self, obs: dict) -> np.ndarray:
-        a = self.plan[min(self.t, len(self.plan) - 1)]
-        self.t += 1
+        i = min(self.t, len(self.plan) - 1)
+        a = self.plan[i]
+        tol = self.ends[i]
+        if tol is not None and np.linalg.norm(np.asarray(obs["state"][:3]) - a[:3]) > tol and self._waited < self.max_wait:
+            self._waited += 1  # stay on this waypoint
+        else:
+            self._waited = 0
+            self.t += 1
         return a.copy()

@@ -63,6 +63,9 @@ def base_to_world(p) -> str:
 def add_fixture(arena, mjcf: str) -> None:
     """Append a ``<body>`` (or several) written in world coordinates to the arena."""
     root = ET.fromstring(f"<root>{mjcf}</root>")
+    # robosuite renders geom group 1 as "visual"; an unset group (0) would collide unseen.
+    for g in root.iter("geom"):
+        g.attrib.setdefault("group", "1")
     for el in root:
         arena.worldbody.append(el)
 
