@@ -22,15 +22,21 @@ from tqdm import tqdm
 def run_seeds(task: str, seeds: list[int]) -> list[dict]:
     from anyview.sim.env import FreeViewEnv
 
-    env = FreeViewEnv(task, image_size=16, images=False)
+    from anyview import geometry as geo
+
+    env = FreeViewEnv(task, image_size=96, images=False)
     out = []
     for seed in seeds:
         obs, info = env.reset(seed)
+        # framing: every key point (gripper, task objects) projects inside the 96 px image
+        pts = np.array([kp.position for kp in env.task.key_points(env.scene).values()])
+        uv, z = geo.project_base_points(pts, obs["extrinsics"], obs["intrinsics"])
+        framed = bool(np.all((z > 0) & (uv >= 0).all(axis=1) & (uv <= 95).all(axis=1)))
         done = False
         while not done:
             obs, _, term, trunc, info = env.step(env.expert.act(obs))
             done = term or trunc
-        out.append({"task": task, "seed": seed, "success": bool(info["success"]), "failure": bool(info["failure"]), "steps": info["t"]})
+        out.append({"task": task, "seed": seed, "success": bool(info["success"]), "failure": bool(info["failure"]), "steps": info["t"], "framed": framed})
     env.close()
     return out
 
@@ -70,13 +76,16 @@ def main(argv=None):
             "mean_steps": float(np.mean([r["steps"] for r in rs])),
             "mean_steps_success": float(np.mean([r["steps"] for r in rs if r["success"]])) if any(r["success"] for r in rs) else None,
             "failed_seeds": [r["seed"] for r in rs if not r["success"]],
+            "framed_rate_default_view": float(np.mean([r["framed"] for r in rs])),
         }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "expert_success", "seeds": seeds[:1] + seeds[-1:], "wall_s": time.time() - t0, "tasks": summary}, indent=2))
-    print("\n| task | success | episodes | mean length (steps) | failed seeds |\n|---|---|---|---|---|")
+    print("\n| task | expert success | episodes | mean length (steps) | all in frame (default view) | failed seeds |")
+    print("|---|---|---|---|---|---|")
     for t, s in summary.items():
-        print(f"| {t} | {100 * s['success_rate']:.0f}% | {s['episodes']} | {s['mean_steps']:.1f} | {s['failed_seeds'][:10]} |")
+        print(f"| {t} | {100 * s['success_rate']:.0f}% | {s['episodes']} | {s['mean_steps']:.1f} | "
+              f"{100 * s['framed_rate_default_view']:.0f}% | {s['failed_seeds'][:10]} |")  # fmt: skip
     print(f"wrote {out}")
 
 

@@ -32,20 +32,28 @@ def cmd_tasks(args: argparse.Namespace) -> int:
 
 
 def cmd_gallery(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from anyview.gallery import gallery, save_png
     from anyview.sim.env import FreeViewEnv
+    from anyview.sim.tasks import task_names
 
     if args.n < 1:
         raise AnyviewError(f"--n must be at least 1, got {args.n}")
     if not str(args.out).lower().endswith(".png"):
         raise AnyviewError(f"--out must be a .png file, got {args.out}")
-    env = FreeViewEnv(args.task, image_size=args.image_size, view_space=args.view_space)
-    try:
-        img = gallery(env, list(range(args.seed, args.seed + args.n)), cols=args.cols, scale=args.scale, axes=not args.no_axes)
-    finally:
-        env.close()
-    path = save_png(args.out, img)
-    print(f"wrote {path} ({args.n} viewpoints of {args.task}, view space {env.view_space.name})")
+    tasks = [t for t in task_names() if t != "lift_cube"] if args.task == "all" else [args.task]
+    n = args.n if args.task != "all" or args.n != 16 else args.cols  # all: one row per task
+    rows = []
+    for task in tasks:
+        env = FreeViewEnv(task, image_size=args.image_size, view_space=args.view_space)
+        try:
+            label = task if args.task == "all" else "seed"
+            rows.append(gallery(env, list(range(args.seed, args.seed + n)), cols=args.cols, scale=args.scale, axes=not args.no_axes, label=label))
+        finally:
+            env.close()
+    path = save_png(args.out, np.vstack(rows))
+    print(f"wrote {path} ({n} viewpoints of {', '.join(tasks)}, view space {args.view_space})")
     return 0
 
 
@@ -71,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Render the first frame of N episodes (each a new random viewpoint) into one PNG. "
         "The robot base frame's axes are drawn at the gripper through each frame's calibration.",
     )
-    s.add_argument("--task", required=True, help="task name (see `anyview tasks`)")
+    s.add_argument("--task", required=True, help="task name (see `anyview tasks`), or all: one row of --cols views per task")
     s.add_argument("--out", required=True, help="output PNG path")
     s.add_argument("--view-space", default="default", help="the task's view space to draw cameras from (default: default)")
     s.add_argument("--n", type=int, default=16, help="number of viewpoints (default: 16)")

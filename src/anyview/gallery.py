@@ -29,15 +29,16 @@ def draw_axes(rgb: np.ndarray, extrinsics: np.ndarray, intrinsics: np.ndarray, o
     return img
 
 
-def gallery(env, seeds: list[int], cols: int = 4, scale: int = 2, axes: bool = True, progress: bool = True) -> np.ndarray:
-    """A grid of the first frames of ``seeds`` in ``env`` (a FreeViewEnv)."""
+def gallery(env, seeds: list[int], cols: int = 4, scale: int = 2, axes: bool = True, progress: bool = True, label: str = "seed") -> np.ndarray:
+    """A grid of the first frames of ``seeds`` in ``env`` (a FreeViewEnv); tiles are
+    captioned ``{label} {seed}``."""
     tiles = []
     for seed in tqdm(seeds, desc=f"gallery {env.task.name}", unit="view", disable=not progress):
         obs, _ = env.reset(seed)
         img = np.kron(obs["rgb"], np.ones((scale, scale, 1), dtype=np.uint8))
         if axes:
             img = draw_axes(img, obs["extrinsics"], obs["intrinsics"], obs["state"][:3].astype(np.float64), scale=scale)
-        cv2.putText(img, f"seed {seed}", (3, 12), cv2.FONT_HERSHEY_PLAIN, 0.8, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(img, f"{label} {seed}", (3, 12), cv2.FONT_HERSHEY_PLAIN, 0.8, (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(img)
     rows = -(-len(tiles) // cols)
     blank = np.zeros_like(tiles[0])
