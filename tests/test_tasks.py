@@ -59,3 +59,19 @@ def test_every_task_has_default_and_paper_view_spaces():
     for name in ("pick_cube", "classify_fruits"):
         if name in TASKS:
             assert {"y0.5", "y1", "y2"} <= set(make_task(name).view_spaces())
+
+
+def test_same_seed_same_episode_after_another(env):
+    def states(seed, steps):
+        obs, _ = env.reset(seed)
+        out = [obs["state"]]
+        for _ in range(steps):
+            obs, *_ = env.step(env.expert.act(obs))
+            out.append(obs["state"])
+        return np.array(out), obs["calib"]
+
+    first, calib = states(3, 12)
+    states(4, 6)
+    again, calib2 = states(3, 12)
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(calib, calib2)
