@@ -8,10 +8,12 @@ its top.
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from dataclasses import replace
 
 import numpy as np
 
 from anyview import geometry as geo
+from anyview.sim.camera import Box, ViewSpace
 from anyview.sim.scene import Scene
 
 TABLE_CENTER_X = 0.56
@@ -90,12 +92,19 @@ def robot_geoms(scene: Scene) -> set[int]:
     return geoms_of(scene, scene.base_body)
 
 
-def y_ablation_spaces(paper: "ViewSpace") -> dict[str, "ViewSpace"]:
+FRONT_BOX = Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8))
+
+
+def front_view(target, box: Box = FRONT_BOX, fovy=(45.0, 50.0), jitter=(0.05, 0.05, 0.03)) -> ViewSpace:
+    """The usual ``default`` view space: in front of the table, 0.8-1.4 m from the workspace."""
+    return ViewSpace(
+        name="default", boxes=(box,), target=tuple(target), target_jitter=jitter, fovy=fovy,
+        description="in front of the table, 0.8-1.4 m from the workspace",
+    )  # fmt: skip
+
+
+def y_ablation_spaces(paper: ViewSpace) -> dict[str, ViewSpace]:
     """The paper's Table 4 spaces: its camera box with x and z kept, |y| <= 0.5, 1 and 2 m."""
-    from dataclasses import replace
-
-    from anyview.sim.camera import Box
-
     lo, hi = paper.boxes[0].lo, paper.boxes[0].hi
     out = {}
     for name, half in (("y0.5", 0.5), ("y1", 1.0), ("y2", 2.0)):

@@ -18,6 +18,7 @@ from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
 from anyview.sim.tasks.base import KeyPoint, Task
 from anyview.sim.tasks.common import (
+    front_view,
     TABLE_TOP_Z,
     add_fixture,
     base_to_world,
@@ -82,14 +83,7 @@ class InsertStick(Task):
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.56, 0.0, -0.03)
         return {
-            "default": ViewSpace(
-                name="default",
-                boxes=(Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8)),),
-                target=target,
-                target_jitter=(0.05, 0.05, 0.03),
-                fovy=(45.0, 50.0),
-                description="in front of the table, 0.8-1.4 m from the workspace",
-            ),
+            "default": front_view(target),
             "paper": ViewSpace(
                 name="paper",
                 boxes=(Box(lo=(0.5, -2.0, 2.0), hi=(2.0, 1.0, 4.0)),),

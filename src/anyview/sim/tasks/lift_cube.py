@@ -11,7 +11,7 @@ from anyview.sim.expert import GRIPPER_CLOSED, GRIPPER_OPEN, Waypoint, WaypointE
 from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
 from anyview.sim.tasks.base import KeyPoint, Task
-from anyview.sim.tasks.common import TABLE_CENTER_X, TABLE_TOP_Z, body_yaw, down, grasp_yaw, yaw_quat
+from anyview.sim.tasks.common import TABLE_CENTER_X, TABLE_TOP_Z, body_yaw, down, front_view, grasp_yaw, yaw_quat
 
 CUBE_HALF = 0.02
 
@@ -70,14 +70,7 @@ class LiftCube(CubeTask):
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.5, 0.0, 0.03)  # between the cube area and the gripper's home
         return {
-            "default": ViewSpace(
-                name="default",
-                boxes=(Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8)),),
-                target=target,
-                target_jitter=(0.05, 0.05, 0.03),
-                fovy=(42.0, 48.0),
-                description="in front of the table, 0.8-1.4 m from the workspace",
-            ),
+            "default": front_view(target, fovy=(42.0, 48.0)),
             "paper": ViewSpace(
                 name="paper",
                 boxes=(Box(lo=(1.8, -1.0, 2.0), hi=(2.5, 1.0, 3.0)),),

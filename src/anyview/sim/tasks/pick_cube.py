@@ -7,7 +7,7 @@ import numpy as np
 from anyview.sim.camera import Box, ViewSpace
 from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
-from anyview.sim.tasks.common import PALETTE, set_rgba, y_ablation_spaces
+from anyview.sim.tasks.common import PALETTE, front_view, set_rgba, y_ablation_spaces
 from anyview.sim.tasks.lift_cube import CubeTask
 
 COLOURS = list(PALETTE)
@@ -38,14 +38,7 @@ class PickCube(CubeTask):
             description="the paper's box: x 1.8-2.5, y -1-1, z 2-3 m, with a narrow lens",
         )
         return {
-            "default": ViewSpace(
-                name="default",
-                boxes=(Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8)),),
-                target=target,
-                target_jitter=(0.05, 0.05, 0.03),
-                fovy=(45.0, 50.0),
-                description="in front of the table, 0.8-1.4 m from the workspace",
-            ),
+            "default": front_view(target),
             "paper": paper,
             **y_ablation_spaces(paper),
         }

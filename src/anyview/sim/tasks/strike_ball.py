@@ -15,7 +15,7 @@ from anyview.sim.expert import GRIPPER_CLOSED, Waypoint, WaypointExpert, start_s
 from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
 from anyview.sim.tasks.base import KeyPoint, Task
-from anyview.sim.tasks.common import TABLE_TOP_Z, add_fixture, base_to_world, down, grasp_yaw
+from anyview.sim.tasks.common import TABLE_TOP_Z, add_fixture, base_to_world, down, front_view, grasp_yaw
 
 BALL_R = 0.022
 PLATFORM_TOP = TABLE_TOP_Z + 0.045  # higher than the ball's diameter, so a ball in the hole sits below it
@@ -73,14 +73,7 @@ class StrikeBall(Task):
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.56, 0.0, -0.03)
         return {
-            "default": ViewSpace(
-                name="default",
-                boxes=(Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8)),),
-                target=target,
-                target_jitter=(0.05, 0.05, 0.03),
-                fovy=(45.0, 50.0),
-                description="in front of the table, 0.8-1.4 m from the workspace",
-            ),
+            "default": front_view(target),
             "paper": ViewSpace(
                 name="paper",
                 boxes=(Box(lo=(1.6, -1.5, 1.5), hi=(2.2, 1.5, 2.0)),),
