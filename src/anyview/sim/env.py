@@ -66,6 +66,7 @@ class FreeViewEnv:
         self.camera: Camera | None = None
         self.expert = None
         self.t = 0
+        self._failed_in_substep = False
 
     # ------------------------------------------------------------------ setup
     def _resolve_view_space(self, view_space: str | ViewSpace) -> ViewSpace:
@@ -101,6 +102,7 @@ class FreeViewEnv:
         s.set_camera(self.camera.base_from_cam, self.camera.fovy)
         s.forward()
         self.seed, self.t = int(seed), 0
+        self._failed_in_substep = False
         self.expert = self.task.expert(s, np.random.default_rng(scene_ss.spawn(1)[0]))
         return self.observe(), {"seed": self.seed, "success": False, "failure": False}
 
@@ -112,7 +114,7 @@ class FreeViewEnv:
             raise BadConfigError(f"action contains NaN or inf: {a}")
         self.simulate(a)
         success = self.task.success(self.scene)
-        failure = (not success) and self.task.failure(self.scene)
+        failure = (not success) and (self._failed_in_substep or self.task.failure(self.scene))
         truncated = self.t >= self.task.max_steps and not (success or failure)
         info = {"seed": self.seed, "success": success, "failure": failure, "t": self.t}
         return self.observe(), float(success), success or failure, truncated, info
@@ -122,11 +124,14 @@ class FreeViewEnv:
         rs_action = self._to_robosuite(action)
         policy_step = True  # the controller takes a new goal on the first substep only
         sim = self._rs.sim
+        watch = self.task.failure_every_substep
         for _ in range(self._substeps):
             sim.step1()
             self._rs._pre_action(rs_action, policy_step)
             sim.step2()
             policy_step = False
+            if watch and not self._failed_in_substep:
+                self._failed_in_substep = self.task.failure(self.scene)
         self.scene.forward()  # make positions, sites and contacts agree with the new state
         self.t += 1
 

@@ -148,6 +148,7 @@ class Scene:
         rng = self.model.actuator_ctrlrange[act]
         self.finger_range = rng.copy()  # [2, 2]: (lo, hi) per finger, left then right
         self.camera_id = self.model.camera(FREE_CAMERA).id
+        self._geom_cache: dict[tuple[str, bool], frozenset[int]] = {}
 
     # ---- reading
     def to_base(self, p_world: np.ndarray) -> np.ndarray:
@@ -171,17 +172,20 @@ class Scene:
     def finger_qpos(self) -> np.ndarray:
         return self.data.qpos[self.finger_qpos_adr].copy()
 
-    def geom_ids_of_body(self, body: str, visual_only: bool = True) -> set[int]:
-        """Geoms attached to ``body`` and all bodies below it."""
-        root = self.model.body(body).id
-        ids = set()
-        for g in range(self.model.ngeom):
-            b = self.model.geom_bodyid[g]
-            while b != 0 and b != root:
-                b = self.model.body_parentid[b]
-            if b == root and (not visual_only or self.model.geom_group[g] != 0):
-                ids.add(g)
-        return ids
+    def geom_ids_of_body(self, body: str, visual_only: bool = True) -> frozenset[int]:
+        """Geoms attached to ``body`` and all bodies below it (cached: the model's tree is fixed)."""
+        key = (body, visual_only)
+        if key not in self._geom_cache:
+            root = self.model.body(body).id
+            ids = set()
+            for g in range(self.model.ngeom):
+                b = self.model.geom_bodyid[g]
+                while b != 0 and b != root:
+                    b = self.model.body_parentid[b]
+                if b == root and (not visual_only or self.model.geom_group[g] != 0):
+                    ids.add(g)
+            self._geom_cache[key] = frozenset(ids)
+        return self._geom_cache[key]
 
     # ---- writing
     def set_free_body(self, joint: str, pos_base: np.ndarray, quat_base: np.ndarray = (1, 0, 0, 0)) -> None:

@@ -113,6 +113,7 @@ class StickPusher(Expert):
 class PushStick(Task):
     name = "push_stick"
     description = "push the blue stick through the passage between the red walls without touching them"
+    failure_every_substep = True  # touching a wall at all is the failure
     max_steps = 100
     workspace = Box(lo=(0.3, -0.2, TABLE_TOP_Z), hi=(0.75, 0.2, 0.12))
 
