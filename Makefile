@@ -16,8 +16,8 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/anyview tasks
-	$(BIN)/anyview gallery --task lift_cube --out outputs/demo/viewpoints.png
-	@echo "open outputs/demo/viewpoints.png: 16 random free-view cameras, base-frame axes drawn through each calibration"
+	$(BIN)/anyview gallery --task all --image-size 96 --out outputs/demo/viewpoints.png
+	@echo "open outputs/demo/viewpoints.png: each task from 4 random free-view cameras, base-frame axes drawn through each calibration"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
