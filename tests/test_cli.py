@@ -52,3 +52,13 @@ def test_help_explains_every_flag():
     assert r.returncode == 0
     for flag in ("--task", "--out", "--view-space", "--n", "--cols", "--seed", "--image-size", "--scale", "--no-axes"):
         assert flag in r.stdout
+
+
+def test_gallery_of_all_tasks_has_a_row_per_task(tmp_path):
+    from anyview.sim.tasks import task_names
+
+    out = tmp_path / "all.png"
+    r = run("gallery", "--task", "all", "--out", str(out), "--cols", "1", "--image-size", "32", "--scale", "1")
+    assert r.returncode == 0, r.stderr
+    rows = len([t for t in task_names() if t != "lift_cube"])
+    assert cv2.imread(str(out)).shape == (rows * 34, 34, 3)
