@@ -12,9 +12,6 @@ import anyview  # noqa: F401  (sets the headless GL backend before mujoco is imp
 from anyview.errors import AnyviewError
 
 NOT_YET = {
-    "generate": "generate a free-view dataset (zarr)",
-    "info": "summarise a dataset",
-    "view": "render a dataset episode to MP4/GIF/PNG",
     "train": "train a policy",
     "eval": "evaluate a checkpoint closed-loop",
     "calibrate": "checkerboard camera calibration",
@@ -57,6 +54,48 @@ def cmd_gallery(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_generate(args: argparse.Namespace) -> int:
+    import logging
+
+    from anyview.data.generate import generate
+
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR, format="%(message)s")
+    if args.episodes < 1:
+        raise AnyviewError(f"--episodes must be at least 1, got {args.episodes}")
+    if not str(args.out).rstrip("/").endswith(".zarr"):
+        raise AnyviewError(f"--out must be a .zarr path, got {args.out}")
+    r = generate(args.task, args.episodes, args.out, image_size=args.image_size, workers=args.workers, seed=args.seed, view_space=args.view_space, resume=args.resume)
+    fails = f", expert failed on seeds {r['failed_seeds'][:20]}" if r["failed_seeds"] else ""
+    print(f"wrote {args.out}: {r['episodes']} episodes, {r['frames']} frames in {r['wall_s']:.0f} s{fails}")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    import json
+
+    from anyview.data.store import open_store, store_summary
+
+    s = store_summary(open_store(args.dataset))
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    print(f"{args.dataset}: task {s['task']}, {s['episodes']} episodes, {s['frames']} frames "
+          f"(length {s['episode_length']['mean']:.1f} mean, {s['episode_length']['min']}-{s['episode_length']['max']})")  # fmt: skip
+    print(f"  images {s['image_size'][0]}x{s['image_size'][1]} at {s['fps']} Hz, view space {s['view_space']}, "
+          f"seeds {s['seeds'][0]}-{s['seeds'][1]}, success rate {100 * s['success_rate']:.0f}%")  # fmt: skip
+    for k, shape in s["shapes"].items():
+        print(f"  {k:<18} {shape}")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from anyview.data.view import view
+
+    path = view(args.dataset, args.episode, args.out, grid=args.grid)
+    print(f"wrote {path}")
+    return 0
+
+
 def _not_implemented(name: str):
     def run(args: argparse.Namespace) -> int:
         print(f"anyview {name}: not implemented yet", file=sys.stderr)
@@ -89,6 +128,37 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scale", type=int, default=2, help="integer upscaling of each tile in the PNG (default: 2)")
     s.add_argument("--no-axes", action="store_true", help="do not draw the calibration axes")
     s.set_defaults(func=cmd_gallery)
+
+    s = sub.add_parser(
+        "generate",
+        help="generate a free-view dataset (zarr) from the task's scripted expert",
+        description="Run the scripted expert from a new random camera per episode and store the successful "
+        "episodes (RGB, depth, state, action, calibration) in a zarr store, in seed order.",
+    )
+    s.add_argument("--task", required=True, help="task name (see `anyview tasks`)")
+    s.add_argument("--episodes", type=int, required=True, help="number of successful episodes to store")
+    s.add_argument("--out", required=True, help="output store, a path ending in .zarr")
+    s.add_argument("--image-size", type=int, default=64, help="square image size in pixels (default: 64)")
+    s.add_argument("--workers", type=int, default=2, help="simulation processes; the output is the same for any number (default: 2)")
+    s.add_argument("--seed", type=int, default=0, help="first scene seed; seeds are tried in order from it (default: 0)")
+    s.add_argument("--view-space", default="default", help="the task's view space to draw cameras from (default: default)")
+    s.add_argument("--resume", action="store_true", help="continue an interrupted store made with the same arguments")
+    s.add_argument("--verbose", action="store_true", help="log each skipped (failed) seed")
+    s.set_defaults(func=cmd_generate)
+
+    s = sub.add_parser("info", help="summarise a dataset", description="Episodes, frames, shapes, success rate and view space of a store (validated on open).")
+    s.add_argument("dataset", help="a .zarr store")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.set_defaults(func=cmd_info)
+
+    s = sub.add_parser("view", help="render a dataset episode to MP4/GIF, or first frames to PNG",
+                       description="MP4/GIF: the episode's RGB (with the base frame's axes drawn at the gripper through the "
+                       "stored calibration) beside its depth. PNG: a grid of the first frames of --grid episodes from --episode on.")  # fmt: skip
+    s.add_argument("dataset", help="a .zarr store")
+    s.add_argument("--episode", type=int, default=0, help="episode index (default: 0)")
+    s.add_argument("--out", required=True, help="output .mp4, .gif or .png")
+    s.add_argument("--grid", type=int, default=16, help="PNG only: number of episodes in the grid (default: 16)")
+    s.set_defaults(func=cmd_view)
 
     for name, help_text in NOT_YET.items():
         s = sub.add_parser(name, help=f"{help_text} (not implemented yet)", description=f"{help_text} (not implemented yet)")

@@ -1,0 +1,1 @@
+"""The free-view dataset: zarr store, generation, reading."""
