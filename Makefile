@@ -6,9 +6,12 @@ STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: install demo test test-all bench clean
 
+# torch goes in first, pinned to the CPU wheel a CPU machine carries (unpinned, pip would
+# fetch a multi-GB CUDA build); a torch already in .venv (e.g. a CUDA build) is kept.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 

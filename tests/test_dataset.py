@@ -168,3 +168,17 @@ def test_cli_generate_info_view(tmp_path, store):
     assert r.returncode == 2 and "unknown task" in r.stderr and not (tmp_path / "n.zarr").exists()
     r = run("info", str(tmp_path / "absent.zarr"))
     assert r.returncode == 2 and "no such dataset" in r.stderr
+
+
+def test_shards_merge_into_the_unsharded_store(store, tmp_path):
+    shards = []
+    for i in range(2):
+        p = tmp_path / f"s{i}.zarr"
+        generate("lift_cube", 3, p, image_size=48, workers=1, shard=(i, 2), progress=False)
+        shards.append(p)
+    from anyview.data.merge import merge
+
+    merge(shards, tmp_path / "merged.zarr", 3, progress=False)
+    assert_same_store(store, tmp_path / "merged.zarr")
+    with pytest.raises(StoreError, match="shards 0..1"):
+        merge(shards[:1], tmp_path / "half.zarr", 3, progress=False)

@@ -54,19 +54,53 @@ def cmd_gallery(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise AnyviewError(f"--shard takes i/N (e.g. 0/4), got {text!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise AnyviewError(f"--shard {text}: need 0 <= i < N")
+    return i, n
+
+
 def cmd_generate(args: argparse.Namespace) -> int:
     import logging
+    from pathlib import Path
 
-    from anyview.data.generate import generate
+    from anyview.data.generate import PAPER_COUNTS, generate
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR, format="%(message)s")
-    if args.episodes < 1:
-        raise AnyviewError(f"--episodes must be at least 1, got {args.episodes}")
-    if not str(args.out).rstrip("/").endswith(".zarr"):
-        raise AnyviewError(f"--out must be a .zarr path, got {args.out}")
-    r = generate(args.task, args.episodes, args.out, image_size=args.image_size, workers=args.workers, seed=args.seed, view_space=args.view_space, resume=args.resume)
-    fails = f", expert failed on seeds {r['failed_seeds'][:20]}" if r["failed_seeds"] else ""
-    print(f"wrote {args.out}: {r['episodes']} episodes, {r['frames']} frames in {r['wall_s']:.0f} s{fails}")
+    shard = _parse_shard(args.shard) if args.shard else (0, 1)
+    if args.all_tasks:
+        if not args.paper_counts and args.episodes is None:
+            raise AnyviewError("--all-tasks needs --episodes N or --paper-counts")
+        jobs = [(t, PAPER_COUNTS[t] if args.paper_counts else args.episodes, Path(args.out) / f"{t}.zarr") for t in PAPER_COUNTS]
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+    else:
+        if args.task is None or args.episodes is None:
+            raise AnyviewError("generate needs --task and --episodes (or --all-tasks)")
+        if not str(args.out).rstrip("/").endswith(".zarr"):
+            raise AnyviewError(f"--out must be a .zarr path, got {args.out}")
+        jobs = [(args.task, args.episodes, Path(args.out))]
+    for task, episodes, out in jobs:
+        if episodes < 1:
+            raise AnyviewError(f"--episodes must be at least 1, got {episodes}")
+        if args.all_tasks and out.exists() and not args.resume:
+            print(f"skip {out}: exists (use --resume to continue it)")
+            continue
+        r = generate(task, episodes, out, image_size=args.image_size, workers=args.workers, seed=args.seed,
+                     view_space=args.view_space, resume=args.resume or (args.all_tasks and out.exists()), shard=shard)  # fmt: skip
+        fails = f", expert failed on seeds {r['failed_seeds'][:20]}" if r["failed_seeds"] else ""
+        print(f"wrote {out}: {r['episodes']} episodes, {r['frames']} frames in {r['wall_s']:.0f} s{fails}")
+    return 0
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    from anyview.data.merge import merge
+
+    r = merge(args.shards, args.out, args.episodes)
+    print(f"wrote {args.out}: {r['episodes']} episodes, {r['frames']} frames (all seeds up to {r['frontier_seed']} covered)")
     return 0
 
 
@@ -135,16 +169,27 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the scripted expert from a new random camera per episode and store the successful "
         "episodes (RGB, depth, state, action, calibration) in a zarr store, in seed order.",
     )
-    s.add_argument("--task", required=True, help="task name (see `anyview tasks`)")
-    s.add_argument("--episodes", type=int, required=True, help="number of successful episodes to store")
-    s.add_argument("--out", required=True, help="output store, a path ending in .zarr")
+    s.add_argument("--task", help="task name (see `anyview tasks`)")
+    s.add_argument("--episodes", type=int, help="number of successful episodes to store")
+    s.add_argument("--out", required=True, help="output store, a path ending in .zarr (a folder with --all-tasks)")
     s.add_argument("--image-size", type=int, default=64, help="square image size in pixels (default: 64)")
     s.add_argument("--workers", type=int, default=2, help="simulation processes; the output is the same for any number (default: 2)")
     s.add_argument("--seed", type=int, default=0, help="first scene seed; seeds are tried in order from it (default: 0)")
     s.add_argument("--view-space", default="default", help="the task's view space to draw cameras from (default: default)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted store made with the same arguments")
+    s.add_argument("--shard", help="i/N: try only seeds seed+i+k*N, for cluster jobs; join with `anyview merge`")
+    s.add_argument("--all-tasks", action="store_true", help="every paper task, one store each in the --out folder")
+    s.add_argument("--paper-counts", action="store_true", help="with --all-tasks: the paper's episode counts (5,185 episodes)")
     s.add_argument("--verbose", action="store_true", help="log each skipped (failed) seed")
     s.set_defaults(func=cmd_generate)
+
+    s = sub.add_parser("merge", help="merge the shards of a generation into one store",
+                       description="Join the stores of `anyview generate --shard i/N` (all N of them) into the store an "
+                       "unsharded run would have written: the first --episodes successful seeds, in seed order.")  # fmt: skip
+    s.add_argument("shards", nargs="+", help="the shard stores")
+    s.add_argument("--out", required=True, help="output store (.zarr)")
+    s.add_argument("--episodes", type=int, required=True, help="episodes the unsharded run would have stored")
+    s.set_defaults(func=cmd_merge)
 
     s = sub.add_parser("info", help="summarise a dataset", description="Episodes, frames, shapes, success rate and view space of a store (validated on open).")
     s.add_argument("dataset", help="a .zarr store")

@@ -170,7 +170,7 @@ class StoreWriter:
         old = dict(root.attrs)
         if old.get("schema_version") != SCHEMA_VERSION:
             raise StoreError(f"{path}: schema version {old.get('schema_version')}, this anyview writes {SCHEMA_VERSION}")
-        for key in ("task", "image_size", "view_space", "first_seed", "generator"):
+        for key in ("task", "image_size", "view_space", "first_seed", "generator", "shard"):
             if key in attrs and _norm(old.get(key)) != _norm(attrs[key]):
                 raise StoreError(f"{path}: was generated with {key}={old.get(key)!r}, not {attrs[key]!r}; resume with the same arguments")
         writer = cls(root)

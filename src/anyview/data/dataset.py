@@ -1,0 +1,138 @@
+"""The training reader: windows of a store as torch tensors (diffusion_policy's sequence sampler).
+
+Each sample is anchored at one frame t of an episode and holds
+  - the last ``n_obs`` observations t-n_obs+1 .. t (rgb uint8 [n_obs,3,H,W], depth float32
+    metres [n_obs,1,H,W], state [n_obs,9]), repeating the episode's first frame before it starts;
+  - the next ``horizon`` actions t .. t+horizon-1, repeating the last action after it ends;
+  - the episode's calibration (7) and intrinsics (4).
+State and action are min-max normalised to [-1, 1] with statistics fitted once on the
+training episodes (:class:`Normalizer`, saved as JSON with a run).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from anyview.data.store import open_store
+from anyview.errors import BadConfigError
+
+
+def split_episodes(n: int, val_fraction: float = 0.1, seed: int = 0) -> tuple[list[int], list[int]]:
+    """Disjoint train / validation episode indices, the same for the same (n, fraction, seed)."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise BadConfigError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = int(round(n * val_fraction)) if n > 1 else 0
+    return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
+
+
+@dataclass
+class Normalizer:
+    """Per-dimension min-max to [-1, 1]; dimensions that never vary map to 0."""
+
+    lo: dict[str, np.ndarray]
+    hi: dict[str, np.ndarray]
+
+    @classmethod
+    def fit(cls, arrays: dict[str, np.ndarray]) -> Normalizer:
+        return cls({k: v.min(0).astype(np.float32) for k, v in arrays.items()}, {k: v.max(0).astype(np.float32) for k, v in arrays.items()})
+
+    def _scale(self, key):
+        span = self.hi[key] - self.lo[key]
+        return np.where(span > 1e-6, span, 1.0).astype(np.float32), (span > 1e-6)
+
+    def normalize(self, key: str, x):
+        span, varies = self._scale(key)
+        lo = self.lo[key]
+        if isinstance(x, torch.Tensor):
+            span, lo, varies = (torch.as_tensor(a, device=x.device) for a in (span, lo, varies))
+            return torch.where(varies, (x - lo) / span * 2 - 1, torch.zeros_like(x))
+        return np.where(varies, (x - lo) / span * 2 - 1, 0.0).astype(np.float32)
+
+    def unnormalize(self, key: str, y):
+        span, varies = self._scale(key)
+        lo = self.lo[key]
+        if isinstance(y, torch.Tensor):
+            span, lo = (torch.as_tensor(a, device=y.device) for a in (span, lo))
+            return (y + 1) / 2 * span + lo
+        return ((y + 1) / 2 * span + lo).astype(np.float32)
+
+    def to_json(self) -> dict:
+        return {"lo": {k: v.tolist() for k, v in self.lo.items()}, "hi": {k: v.tolist() for k, v in self.hi.items()}}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Normalizer:
+        return cls({k: np.asarray(v, np.float32) for k, v in d["lo"].items()}, {k: np.asarray(v, np.float32) for k, v in d["hi"].items()})
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_json(), indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path) -> Normalizer:
+        return cls.from_json(json.loads(Path(path).read_text()))
+
+
+class FreeViewDataset(torch.utils.data.Dataset):
+    """Windows over the chosen episodes of a store, held in memory (cpu-scale stores are small)."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        episodes: list[int] | None = None,
+        n_obs: int = 8,
+        horizon: int = 8,
+        normalizer: Normalizer | None = None,
+        task: str | None = None,
+    ):
+        root = open_store(path)
+        if task is not None and root.attrs.get("task") != task:
+            raise BadConfigError(f"{path} holds task {root.attrs.get('task')!r}, not {task!r}")
+        self.task = root.attrs.get("task")
+        ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+        starts = np.concatenate([[0], ends[:-1]])
+        episodes = list(range(len(ends))) if episodes is None else list(episodes)
+        if any(not 0 <= e < len(ends) for e in episodes):
+            raise BadConfigError(f"episode indices out of range for a store of {len(ends)} episodes")
+        self.n_obs, self.horizon = int(n_obs), int(horizon)
+        # Copy the chosen episodes into contiguous arrays once; samples index into them.
+        rows = np.concatenate([np.arange(starts[e], ends[e]) for e in episodes]) if episodes else np.zeros(0, np.int64)
+        sel = slice(None) if len(episodes) == len(ends) else rows
+        self.rgb = np.asarray(root["data/rgb"][:][sel])
+        self.depth = np.asarray(root["data/depth"][:][sel])
+        self.state = np.asarray(root["data/state"][:][sel], np.float32)
+        self.action = np.asarray(root["data/action"][:][sel], np.float32)
+        self.calib = np.asarray(root["meta/calib"][:], np.float32)[episodes]
+        self.intrinsics = np.asarray(root["meta/intrinsics"][:], np.float32)[episodes]
+        lengths = (ends - starts)[episodes]
+        self.ep_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        self.ep_end = self.ep_start + lengths
+        self.frame_episode = np.repeat(np.arange(len(episodes)), lengths)
+        self.normalizer = normalizer or Normalizer.fit({"state": self.state, "action": self.action})
+        self.state_n = self.normalizer.normalize("state", self.state)
+        self.action_n = self.normalizer.normalize("action", self.action)
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+    def indices(self, t: int) -> tuple[np.ndarray, np.ndarray, int]:
+        e = self.frame_episode[t]
+        s, n = self.ep_start[e], self.ep_end[e]
+        obs = np.clip(np.arange(t - self.n_obs + 1, t + 1), s, n - 1)
+        act = np.clip(np.arange(t, t + self.horizon), s, n - 1)
+        return obs, act, int(e)
+
+    def __getitem__(self, t: int) -> dict[str, torch.Tensor]:
+        obs, act, e = self.indices(int(t))
+        return {
+            "rgb": torch.from_numpy(np.ascontiguousarray(self.rgb[obs].transpose(0, 3, 1, 2))),
+            "depth": torch.from_numpy(self.depth[obs].astype(np.float32)[:, None] / 1000.0),
+            "state": torch.from_numpy(self.state_n[obs]),
+            "action": torch.from_numpy(self.action_n[act]),
+            "calib": torch.from_numpy(self.calib[e]),
+            "intrinsics": torch.from_numpy(self.intrinsics[e]),
+        }

@@ -1,0 +1,50 @@
+"""Merge the shards of a generation (`anyview generate --shard i/N`) into one store.
+
+Shard i tried the seeds first_seed + i + k*N in order. Below the smallest seed any shard has
+not reached yet, every seed was tried by exactly one shard, so the successful episodes there,
+in seed order, are exactly what an unsharded run writes: the merge keeps the first
+``episodes`` of them and writes them in that order (byte-identical stores).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from anyview.data.store import DATA, META, StoreError, StoreWriter, open_store
+
+
+def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bool = True) -> dict:
+    roots = [open_store(p) for p in shards]
+    attrs = [dict(r.attrs) for r in roots]
+    n = attrs[0].get("shard", [0, 1])[1]
+    for key in ("task", "image_size", "view_space", "first_seed", "generator"):
+        vals = {str(a.get(key)) for a in attrs}
+        if len(vals) > 1:
+            raise StoreError(f"shards disagree on {key}: {sorted(vals)}")
+    got = sorted(a.get("shard", [0, 1])[0] for a in attrs)
+    if got != list(range(n)) or any(a.get("shard", [0, 1])[1] != n for a in attrs):
+        raise StoreError(f"need shards 0..{n - 1} of {n} exactly once, got indices {got}")
+    frontier = min(int(a.get("last_tried_seed", -1)) for a in attrs)
+    index = []  # (seed, shard, episode)
+    for k, r in enumerate(roots):
+        for e, s in enumerate(r["meta/seed"][:]):
+            if s <= frontier:
+                index.append((int(s), k, e))
+    index.sort()
+    if len(index) < episodes:
+        raise StoreError(f"the shards hold {len(index)} episodes below seed {frontier + 1}, fewer than {episodes}: generate more per shard")
+    merged = {k: v for k, v in attrs[0].items() if k not in ("shard", "last_tried_seed")}
+    merged["shard"] = [0, 1]
+    writer = StoreWriter.create(out, merged)
+    for seed, k, e in tqdm(index[:episodes], desc="merge", unit="ep", disable=not progress):
+        r = roots[k]
+        ends = r["meta/episode_ends"]
+        a, b = (int(ends[e - 1]) if e else 0), int(ends[e])
+        ep = {name: r[f"data/{name}"][a:b] for name in DATA}
+        ep.update({name: r[f"meta/{name}"][e] for name in META})
+        writer.append(ep)
+    writer.root.attrs["last_tried_seed"] = index[episodes - 1][0]
+    return {"episodes": writer.n_episodes, "frames": writer.n_frames, "frontier_seed": frontier}
