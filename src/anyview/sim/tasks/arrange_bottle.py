@@ -17,6 +17,7 @@ from anyview.sim.tasks.common import (
     down,
     geoms_of,
     in_contact,
+    paper_view,
     robot_geoms,
     yaw_quat,
 )
@@ -104,16 +105,13 @@ class ArrangeBottle(Task):
                 fovy=(45.0, 50.0),
                 description="in front of the table or to its right (the paper's side), 0.9-1.5 m away",
             ),
-            "paper": ViewSpace(
-                name="paper",
-                boxes=(
+            "paper": paper_view(
+                (
                     Box(lo=(-1.0, -1.0, 1.5), hi=(-0.3, -0.5, 2.0)),
                     Box(lo=(0.3, -1.0, 1.5), hi=(1.0, -0.5, 2.0)),
                 ),
-                target=target,
-                target_jitter=(0.05, 0.05, 0.03),
-                fovy=(24.0, 28.0),
-                description="the paper's box: |x| 0.3-1, y -1--0.5, z 1.5-2 m, with a narrow lens",
+                target,
+                (24.0, 28.0),
             ),
         }
 

@@ -24,6 +24,7 @@ from anyview.sim.tasks.common import (
     geoms_of,
     grasp_yaw,
     in_contact,
+    paper_view,
     robot_geoms,
     y_ablation_spaces,
     yaw_quat,
@@ -64,13 +65,8 @@ class ClassifyFruits(Task):
 
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.6, 0.0, -0.02)
-        paper = ViewSpace(
-            name="paper",
-            boxes=(Box(lo=(1.5, -1.0, 1.5), hi=(2.2, 1.0, 2.0)),),
-            target=target,
-            target_jitter=(0.04, 0.04, 0.02),
-            fovy=(22.0, 26.0),
-            description="the paper's box: x 1.5-2.2, y -1-1, z 1.5-2 m, with a narrow lens",
+        paper = paper_view(
+            (Box(lo=(1.5, -1.0, 1.5), hi=(2.2, 1.0, 2.0)),), target, (22.0, 26.0), jitter=(0.04, 0.04, 0.02)
         )
         return {
             "default": ViewSpace(
@@ -91,7 +87,9 @@ class ClassifyFruits(Task):
         fr = [1.2, 0.01, 0.002]  # some rolling resistance: fruit is not a billiard ball
         self.fruits = {
             "apple": BallObject(name="apple", size=[APPLE_R], rgba=FRUIT_COLOURS["apple"], density=600, friction=fr),
-            "lemon": CapsuleObject(name="lemon", size=[LEMON_R, LEMON_HALF], rgba=FRUIT_COLOURS["lemon"], density=600, friction=fr),
+            "lemon": CapsuleObject(
+                name="lemon", size=[LEMON_R, LEMON_HALF], rgba=FRUIT_COLOURS["lemon"], density=600, friction=fr
+            ),
             "plum": BallObject(name="plum", size=[PLUM_R], rgba=FRUIT_COLOURS["plum"], density=600, friction=fr),
         }
         return list(self.fruits.values())

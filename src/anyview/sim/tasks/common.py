@@ -103,6 +103,18 @@ def front_view(target, box: Box = FRONT_BOX, fovy=(45.0, 50.0), jitter=(0.05, 0.
     )  # fmt: skip
 
 
+def paper_view(boxes: tuple[Box, ...], target, fovy, jitter=(0.05, 0.05, 0.03)) -> ViewSpace:
+    """The task's ``paper`` view space: the paper's camera box(es) (appendix A.1), seen with a
+    narrower lens than ``default`` because our objects are small from 2-5 m."""
+    spans = "; ".join(
+        f"x {b.lo[0]:g}..{b.hi[0]:g}, y {b.lo[1]:g}..{b.hi[1]:g}, z {b.lo[2]:g}..{b.hi[2]:g} m" for b in boxes
+    )
+    return ViewSpace(
+        name="paper", boxes=tuple(boxes), target=tuple(target), target_jitter=jitter, fovy=fovy,
+        description=f"the paper's camera box ({spans}), fovy {fovy[0]:g}-{fovy[1]:g} deg",
+    )  # fmt: skip
+
+
 def y_ablation_spaces(paper: ViewSpace) -> dict[str, ViewSpace]:
     """The paper's Table 4 spaces: its camera box with x and z kept, |y| <= 0.5, 1 and 2 m."""
     lo, hi = paper.boxes[0].lo, paper.boxes[0].hi

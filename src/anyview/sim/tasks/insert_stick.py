@@ -18,15 +18,16 @@ from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
 from anyview.sim.tasks.base import KeyPoint, Task
 from anyview.sim.tasks.common import (
-    front_view,
     TABLE_TOP_Z,
     add_fixture,
     base_to_world,
     body_yaw,
     down,
+    front_view,
     geoms_of,
     grasp_yaw,
     in_contact,
+    paper_view,
     robot_geoms,
     yaw_quat,
 )
@@ -84,14 +85,7 @@ class InsertStick(Task):
         target = (0.56, 0.0, -0.03)
         return {
             "default": front_view(target),
-            "paper": ViewSpace(
-                name="paper",
-                boxes=(Box(lo=(0.5, -2.0, 2.0), hi=(2.0, 1.0, 4.0)),),
-                target=target,
-                target_jitter=(0.05, 0.05, 0.03),
-                fovy=(20.0, 24.0),
-                description="the paper's box: x 0.5-2, y -2-1, z 2-4 m, with a narrow lens",
-            ),
+            "paper": paper_view((Box(lo=(0.5, -2.0, 2.0), hi=(2.0, 1.0, 4.0)),), target, (20.0, 24.0)),
         }
 
     def build(self, arena) -> list:

@@ -11,7 +11,16 @@ from anyview.sim.expert import GRIPPER_CLOSED, GRIPPER_OPEN, Waypoint, WaypointE
 from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
 from anyview.sim.tasks.base import KeyPoint, Task
-from anyview.sim.tasks.common import TABLE_CENTER_X, TABLE_TOP_Z, body_yaw, down, front_view, grasp_yaw, yaw_quat
+from anyview.sim.tasks.common import (
+    TABLE_CENTER_X,
+    TABLE_TOP_Z,
+    body_yaw,
+    down,
+    front_view,
+    grasp_yaw,
+    paper_view,
+    yaw_quat,
+)
 
 CUBE_HALF = 0.02
 
@@ -71,12 +80,5 @@ class LiftCube(CubeTask):
         target = (0.5, 0.0, 0.03)  # between the cube area and the gripper's home
         return {
             "default": front_view(target, fovy=(42.0, 48.0)),
-            "paper": ViewSpace(
-                name="paper",
-                boxes=(Box(lo=(1.8, -1.0, 2.0), hi=(2.5, 1.0, 3.0)),),
-                target=target,
-                target_jitter=(0.05, 0.05, 0.03),
-                fovy=(20.0, 24.0),
-                description="the paper's pick-cube box (x 1.8-2.5, |y|<1, z 2-3), narrower lens",
-            ),
+            "paper": paper_view((Box(lo=(1.8, -1.0, 2.0), hi=(2.5, 1.0, 3.0)),), target, (20.0, 24.0)),
         }

@@ -7,7 +7,7 @@ import numpy as np
 from anyview.sim.camera import Box, ViewSpace
 from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
-from anyview.sim.tasks.common import PALETTE, front_view, set_rgba, y_ablation_spaces
+from anyview.sim.tasks.common import PALETTE, front_view, paper_view, set_rgba, y_ablation_spaces
 from anyview.sim.tasks.lift_cube import CubeTask
 
 COLOURS = list(PALETTE)
@@ -29,14 +29,7 @@ class PickCube(CubeTask):
 
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.52, 0.0, 0.0)
-        paper = ViewSpace(
-            name="paper",
-            boxes=(Box(lo=(1.8, -1.0, 2.0), hi=(2.5, 1.0, 3.0)),),
-            target=target,
-            target_jitter=(0.05, 0.05, 0.03),
-            fovy=(20.0, 24.0),
-            description="the paper's box: x 1.8-2.5, y -1-1, z 2-3 m, with a narrow lens",
-        )
+        paper = paper_view((Box(lo=(1.8, -1.0, 2.0), hi=(2.5, 1.0, 3.0)),), target, (20.0, 24.0))
         return {
             "default": front_view(target),
             "paper": paper,

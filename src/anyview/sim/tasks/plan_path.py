@@ -25,6 +25,7 @@ from anyview.sim.tasks.common import (
     down,
     geoms_of,
     in_contact,
+    paper_view,
     robot_geoms,
     y_ablation_spaces,
 )
@@ -71,13 +72,8 @@ class PlanPath(Task):
 
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.55, 0.0, -0.05)
-        paper = ViewSpace(
-            name="paper",
-            boxes=(Box(lo=(1.0, -2.0, 1.8), hi=(2.5, 0.5, 3.0)),),
-            target=target,
-            target_jitter=(0.04, 0.04, 0.02),
-            fovy=(22.0, 26.0),
-            description="the paper's box: x 1-2.5, y -2-0.5, z 1.8-3 m, with a narrow lens",
+        paper = paper_view(
+            (Box(lo=(1.0, -2.0, 1.8), hi=(2.5, 0.5, 3.0)),), target, (22.0, 26.0), jitter=(0.04, 0.04, 0.02)
         )
         return {
             "default": ViewSpace(

@@ -9,7 +9,7 @@ from anyview.sim.expert import GRIPPER_CLOSED, Waypoint, WaypointExpert, start_s
 from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
 from anyview.sim.tasks.base import KeyPoint, Task
-from anyview.sim.tasks.common import TABLE_CENTER_X, TABLE_TOP_Z, add_fixture, base_to_world, down
+from anyview.sim.tasks.common import TABLE_CENTER_X, TABLE_TOP_Z, add_fixture, base_to_world, down, paper_view
 
 N = "pull_drawer"
 CABINET = f"{N}_cabinet"
@@ -74,7 +74,7 @@ def _cabinet_mjcf() -> str:
         f'<joint name="{SLIDE}" type="slide" axis="-1 0 0" range="0 {TRAVEL}" limited="true" '
         f'damping="15" frictionloss="2" armature="0.5"/>'
         f'<inertial pos="{DEPTH / 2} 0 {HEIGHT / 3}" mass="0.8" diaginertia="0.01 0.01 0.01"/>'
-        f'{"".join(drawer)}'
+        f"{''.join(drawer)}"
         f'<site name="{HANDLE_SITE}" pos="{-HANDLE_OFF} 0 {HANDLE_Z}" size="0.005" rgba="0 0 0 0"/>'
         f"</body></body>"
     )
@@ -103,16 +103,13 @@ class PullDrawer(Task):
                 fovy=(45.0, 50.0),
                 description="either side of the table, 0.9-1.6 m from the cabinet (the paper's directions, closer)",
             ),
-            "paper": ViewSpace(
-                name="paper",
-                boxes=(
+            "paper": paper_view(
+                (
                     Box(lo=(-2.0, 3.0, 1.5), hi=(0.5, 5.0, 4.0)),
                     Box(lo=(-2.0, -5.0, 1.5), hi=(0.5, -3.0, 4.0)),
                 ),
-                target=target,
-                target_jitter=(0.05, 0.05, 0.03),
-                fovy=(14.0, 20.0),
-                description="the paper's box: x -2-0.5, |y| 3-5, z 1.5-4 m, with a narrow lens",
+                target,
+                (14.0, 20.0),
             ),
         }
 

@@ -26,6 +26,7 @@ from anyview.sim.tasks.common import (
     down,
     geoms_of,
     in_contact,
+    paper_view,
     robot_geoms,
     y_ablation_spaces,
     yaw_quat,
@@ -119,13 +120,8 @@ class PushStick(Task):
 
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.53, 0.0, -0.05)
-        paper = ViewSpace(
-            name="paper",
-            boxes=(Box(lo=(0.5, -2.0, 2.0), hi=(2.0, 1.0, 4.0)),),
-            target=target,
-            target_jitter=(0.04, 0.04, 0.02),
-            fovy=(16.0, 22.0),
-            description="the paper's box: x 0.5-2, y -2-1, z 2-4 m, with a narrow lens (the scene is small)",
+        paper = paper_view(
+            (Box(lo=(0.5, -2.0, 2.0), hi=(2.0, 1.0, 4.0)),), target, (16.0, 22.0), jitter=(0.04, 0.04, 0.02)
         )
         return {
             "default": ViewSpace(

@@ -15,7 +15,7 @@ from anyview.sim.expert import GRIPPER_CLOSED, Waypoint, WaypointExpert, start_s
 from anyview.sim.scene import Scene
 from anyview.sim.tasks import register
 from anyview.sim.tasks.base import KeyPoint, Task
-from anyview.sim.tasks.common import TABLE_TOP_Z, add_fixture, base_to_world, down, front_view, grasp_yaw
+from anyview.sim.tasks.common import TABLE_TOP_Z, add_fixture, base_to_world, down, front_view, grasp_yaw, paper_view
 
 BALL_R = 0.022
 PLATFORM_TOP = TABLE_TOP_Z + 0.045  # higher than the ball's diameter, so a ball in the hole sits below it
@@ -74,14 +74,7 @@ class StrikeBall(Task):
         target = (0.56, 0.0, -0.03)
         return {
             "default": front_view(target),
-            "paper": ViewSpace(
-                name="paper",
-                boxes=(Box(lo=(1.6, -1.5, 1.5), hi=(2.2, 1.5, 2.0)),),
-                target=target,
-                target_jitter=(0.05, 0.05, 0.03),
-                fovy=(22.0, 26.0),
-                description="the paper's box: x 1.6-2.2, y -1.5-1.5, z 1.5-2 m, with a narrow lens",
-            ),
+            "paper": paper_view((Box(lo=(1.6, -1.5, 1.5), hi=(2.2, 1.5, 2.0)),), target, (22.0, 26.0)),
         }
 
     def build(self, arena) -> list:
