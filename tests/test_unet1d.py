@@ -1,0 +1,140 @@
+"""ConditionalUnet1D: shapes, the encode/decode/final split and the twin-decoder hooks.
+
+Measured parameter counts of the default config (step embed 128, down_dims (256, 512, 1024),
+kernel 5, 8 groups) with input_dim=10 — encoder / decoder / final in brackets:
+- global_cond_dim=0:    64,900,234  (48,167,040 / 16,402,176 / 331,018)
+- global_cond_dim=256:  68,832,394  (51,050,624 / 17,450,752 / 331,018)
+- global_cond_dim=1152: 82,594,954  (61,143,168 / 21,120,768 / 331,018)
+Each FiLM layer is Linear(128 + global_cond_dim, 2 * channels), so the count grows with the
+condition width; input_dim only touches the first and last convs.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterator
+
+import pytest
+import torch
+
+from anyview.nn.unet1d import ConditionalUnet1D, Encoded
+
+INPUT_DIM, COND_DIM, DOWN = 7, 12, (32, 64, 128)
+
+
+def small_net(seed: int = 0) -> ConditionalUnet1D:
+    torch.manual_seed(seed)
+    return ConditionalUnet1D(INPUT_DIM, COND_DIM, diffusion_step_embed_dim=16, down_dims=DOWN)
+
+
+def inputs(batch: int, horizon: int, seed: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    sample = torch.randn(batch, horizon, INPUT_DIM, generator=g)
+    timestep = torch.randint(0, 100, (batch,), generator=g)
+    cond = torch.randn(batch, COND_DIM, generator=g)
+    return sample, timestep, cond
+
+
+@pytest.fixture(scope="module", autouse=True)
+def single_thread() -> Iterator[None]:
+    # These nets are tiny: with a second busy process on a 2-core box, torch's intra-op threads
+    # spin against each other and the module takes ~40 s instead of ~3 s.
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def net() -> ConditionalUnet1D:
+    return small_net().eval()
+
+
+@pytest.mark.parametrize("horizon", [8, 16, 5])
+@pytest.mark.parametrize("batch", [1, 3])
+def test_output_shape(net: ConditionalUnet1D, batch: int, horizon: int) -> None:
+    with torch.no_grad():
+        out = net(*inputs(batch, horizon))
+    assert out.shape == (batch, horizon, INPUT_DIM)
+
+
+def test_scalar_timestep_broadcasts(net: ConditionalUnet1D) -> None:
+    sample, _, cond = inputs(3, 8)
+    with torch.no_grad():
+        a = net(sample, 42, cond)
+        b = net(sample, torch.full((3,), 42), cond)
+    assert torch.equal(a, b)
+
+
+def test_forward_is_final_decode_encode(net: ConditionalUnet1D) -> None:
+    args = inputs(3, 8)
+    with torch.no_grad():
+        enc = net.encode(*args)
+        assert isinstance(enc, Encoded) and len(enc.skips) == len(DOWN)
+        assert torch.equal(net(*args), net.final(net.decode(enc)))
+
+
+def test_levels_match_residual_slots_and_zero_residuals_are_neutral(net: ConditionalUnet1D) -> None:
+    with torch.no_grad():
+        enc = net.encode(*inputs(3, 8))
+        h, levels = net.decode(enc, return_levels=True)
+        assert len(levels) == 3 and levels[-1] is h
+        # T=8: two downsamples give 2, the up path returns 4, 8, 8.
+        assert [tuple(x.shape) for x in levels] == [(3, 64, 4), (3, 32, 8), (3, 32, 8)]
+        zeros = [torch.zeros_like(x) for x in levels]
+        assert torch.equal(net.final(net.decode(enc, residuals=zeros)), net.final(h))
+        bumped = [torch.zeros_like(x) for x in levels]
+        bumped[0] += 0.5  # only the deepest level, so the change must travel through the rest
+        assert not torch.allclose(net.final(net.decode(enc, residuals=bumped)), net.final(h))
+
+
+def test_wrong_residual_count_raises(net: ConditionalUnet1D) -> None:
+    enc = net.encode(*inputs(1, 8))
+    with pytest.raises(ValueError):
+        net.decode(enc, residuals=[torch.zeros(1, 64, 4)])
+
+
+def test_output_depends_on_timestep_and_condition(net: ConditionalUnet1D) -> None:
+    sample, timestep, cond = inputs(3, 8)
+    with torch.no_grad():
+        base = net(sample, timestep, cond)
+        assert not torch.allclose(base, net(sample, timestep + 17, cond))
+        assert not torch.allclose(base, net(sample, timestep, cond + 1.0))
+
+
+def test_gradients_reach_every_parameter() -> None:
+    model = small_net()
+    model(*inputs(2, 8)).square().mean().backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert not missing
+
+
+def test_deepcopied_decoder_is_a_faithful_twin(net: ConditionalUnet1D) -> None:
+    twin = copy.deepcopy(net.decoder_modules)
+    assert all(a is not b for a, b in zip(twin.parameters(), net.decoder_modules.parameters()))
+    with torch.no_grad():
+        enc = net.encode(*inputs(3, 16))
+        _, ours = net.decode(enc, return_levels=True)
+        _, theirs = twin(enc, return_levels=True)
+    assert all(torch.equal(a, b) for a, b in zip(ours, theirs))
+
+
+def test_parameter_groups_partition_the_model(net: ConditionalUnet1D) -> None:
+    groups = [net.encoder_modules, net.decoder_modules, net.final_modules]
+    ids = [id(p) for g in groups for p in g.parameters()]
+    assert len(ids) == len(set(ids)) == len(list(net.parameters()))
+
+
+def test_calibration_twin_round_trip() -> None:
+    """The stage-2 wiring: shared encoder on the calibration sequence, twin levels into U."""
+    model = small_net()
+    twin = copy.deepcopy(model.decoder_modules)
+    model.encoder_modules.requires_grad_(False)
+    sample, timestep, cond = inputs(2, 8)
+    calib = torch.randn_like(sample)
+    _, twin_levels = twin(model.encode(calib, timestep, cond), return_levels=True)
+    out = model.final(model.decode(model.encode(sample, timestep, cond), residuals=twin_levels))
+    out.square().mean().backward()
+    assert all(p.grad is None for p in model.encoder_modules.parameters())
+    assert all(p.grad is not None for p in twin.parameters())
+    assert all(p.grad is not None for p in model.final_modules.parameters())
