@@ -12,7 +12,6 @@ import anyview  # noqa: F401  (sets the headless GL backend before mujoco is imp
 from anyview.errors import AnyviewError
 
 NOT_YET = {
-    "train": "train a policy",
     "eval": "evaluate a checkpoint closed-loop",
     "calibrate": "checkerboard camera calibration",
     "benchmark": "run a benchmark suite",
@@ -130,6 +129,23 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from anyview.train import TrainConfig, apply_overrides, load_preset, train
+
+    d = apply_overrides(load_preset(args.preset), args.overrides)
+    if args.epochs is not None:
+        d["epochs"] = args.epochs
+    if args.max_steps is not None:
+        d["max_steps"] = args.max_steps
+    try:
+        cfg = TrainConfig.from_dict(d)
+    except (TypeError, ValueError) as e:
+        raise AnyviewError(f"bad training config: {e}") from None
+    r = train(args.policy, args.dataset, args.out, cfg, init=args.init)
+    print(f"trained {args.policy}: {r['steps']} steps, checkpoint {r['checkpoint']}")
+    return 0
+
+
 def _not_implemented(name: str):
     def run(args: argparse.Namespace) -> int:
         print(f"anyview {name}: not implemented yet", file=sys.stderr)
@@ -204,6 +220,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output .mp4, .gif or .png")
     s.add_argument("--grid", type=int, default=16, help="PNG only: number of episodes in the grid (default: 16)")
     s.set_defaults(func=cmd_view)
+
+    s = sub.add_parser(
+        "train",
+        help="train a policy (dp, cal_dp, fp, cal_fp) on a dataset",
+        description="Train a policy on a free-view store into a run folder (checkpoints, metrics, loss curve). "
+        "cal_dp / cal_fp train in two stages (the plain policy, then the calibration network) unless --init "
+        "gives a trained stage 1. Rerunning the same command resumes from the last checkpoint.",
+    )
+    s.add_argument("--policy", required=True, help="dp | cal_dp | fp | cal_fp")
+    s.add_argument("--dataset", required=True, help="a .zarr store from `anyview generate`")
+    s.add_argument("--out", required=True, help="run folder (created; resumed if it holds checkpoints)")
+    s.add_argument("--preset", default="cpu", help="configs/<preset>.yaml: cpu (default) or paper")
+    s.add_argument("--init", help="cal_dp/cal_fp: a trained dp/fp run or checkpoint to start stage 2 from")
+    s.add_argument("--epochs", type=int, help="epochs of stage 1 (or of the only stage)")
+    s.add_argument("--max-steps", type=int, help="stop each stage after this many optimiser steps")
+    s.add_argument("overrides", nargs="*", help="key=value settings, e.g. lr=1e-4 policy.cal_mode=no_freeze policy.calib_noise=0.1")
+    s.set_defaults(func=cmd_train)
 
     for name, help_text in NOT_YET.items():
         s = sub.add_parser(name, help=f"{help_text} (not implemented yet)", description=f"{help_text} (not implemented yet)")

@@ -1,0 +1,22 @@
+# Laptop-CPU preset: 64x64 RGB-D, a small CNN, sized so both stages of Cal. DP on 100
+# pick_cube episodes finish in about an hour on 2 cores (see docs/benchmarks.md).
+batch_size: 64
+lr: 5.0e-4
+epochs: 20          # stage 1
+stage2_epochs: 6    # stage 2 (calibration policies)
+warmup_steps: 50
+checkpoint_every: 500
+log_every: 20
+threads: 2
+policy:
+  image_size: 64
+  encoder: small_cnn
+  encoder_dim: 128
+  state_embed_dim: 64
+  down_dims: [64, 128, 256]
+  diffusion_step_embed_dim: 64
+  n_obs: 8
+  horizon: 8
+  num_train_timesteps: 100
+  num_inference_steps: 10
+  sampler: ddim

@@ -1,0 +1,109 @@
+"""Calibration Diffusion Policy (paper §4): DP plus a twin network U′ fed the camera calibration.
+
+U′ shares U's encoder and owns a copy of U's decoder. Its input sequence is the calibration C
+(7 numbers, zero-padded to action_dim and repeated over the horizon); each of its decoder-level
+outputs is added to the matching level of U's decoder, and U's final block maps the sum to the
+prediction. With ``cal_fusion="zero_gate"`` each twin level passes a zero-initialised 1x1 conv
+first (ControlNet's zero convolution): at the start of stage 2 the policy is exactly the stage-1
+DP, so training starts from its behaviour instead of from a perturbed one. ``"add"`` is the
+paper's plain addition. With the flow objective the same module is Cal. FP.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from anyview.data.dataset import Normalizer
+from anyview.errors import BadConfigError, UnknownNameError
+from anyview.policies.base import PolicyConfig
+from anyview.policies.dp.modeling import DiffusionPolicy
+from anyview.policies.objectives import randn
+
+CAL_MODES = ("standard", "from_scratch", "no_freeze", "random_input")
+CAL_FUSIONS = ("zero_gate", "add")
+
+
+def _level_channels(down_dims: tuple[int, ...]) -> list[int]:
+    # Mirrors UnetDecoder: each up level narrows to the next shallower width, the last stays at d0.
+    rev = tuple(down_dims)[::-1]
+    return [*rev[1:], down_dims[0]]
+
+
+class CalibrationDiffusionPolicy(DiffusionPolicy):
+    def __init__(self, config: PolicyConfig, normalizer: Normalizer | None = None) -> None:
+        if config.cal_mode not in CAL_MODES:
+            raise UnknownNameError("calibration mode", config.cal_mode, CAL_MODES)
+        if config.cal_fusion not in CAL_FUSIONS:
+            raise UnknownNameError("calibration fusion", config.cal_fusion, CAL_FUSIONS)
+        if config.calib_dim > config.action_dim:
+            raise BadConfigError(f"calib_dim {config.calib_dim} does not fit in action_dim {config.action_dim}")
+        if config.calib_noise < 0:
+            raise BadConfigError(f"calib_noise must be >= 0, got {config.calib_noise}")
+        super().__init__(config, normalizer)
+        self.cal_decoder = copy.deepcopy(self.unet.decoder_modules)
+        self.cal_gates: nn.ModuleList | None = None
+        if config.cal_fusion == "zero_gate":
+            self.cal_gates = nn.ModuleList(nn.Conv1d(c, c, 1) for c in _level_channels(config.down_dims))
+            self._zero_gates()
+
+    def _zero_gates(self) -> None:
+        if self.cal_gates is not None:
+            for gate in self.cal_gates:
+                nn.init.zeros_(gate.weight)
+                nn.init.zeros_(gate.bias)
+
+    # --- two-stage curriculum -------------------------------------------------------------------
+
+    @torch.no_grad()
+    def load_stage1(self, dp_state_dict: dict[str, Tensor]) -> None:
+        """Take a trained DP's weights; the twin decoder restarts as a copy of U's decoder."""
+        result = self.load_state_dict(dp_state_dict, strict=False)
+        own = ("cal_decoder.", "cal_gates.")
+        missing = [k for k in result.missing_keys if not k.startswith(own)]
+        if missing or result.unexpected_keys:
+            raise BadConfigError(
+                f"not a stage-1 DP state dict: missing {missing[:5]}, unexpected {result.unexpected_keys[:5]}"
+            )
+        self.cal_decoder.load_state_dict(self.unet.decoder_modules.state_dict())
+        self._zero_gates()
+
+    def _stage2_modules(self) -> list[nn.Module]:
+        # The paper retrains U′'s decoder and U's final block; the gates belong to the twin.
+        mods: list[nn.Module] = [self.cal_decoder, self.unet.final_modules]
+        if self.cal_gates is not None:
+            mods.append(self.cal_gates)
+        return mods
+
+    def start_stage2(self) -> None:
+        """Set ``requires_grad`` for stage 2 per ``cal_mode``; build the optimiser afterwards
+        from :meth:`trainable_parameters`."""
+        if self.config.cal_mode in ("no_freeze", "from_scratch"):
+            self.requires_grad_(True)
+            return
+        self.requires_grad_(False)
+        for module in self._stage2_modules():
+            module.requires_grad_(True)
+
+    # --- the twin's input and forward -------------------------------------------------------------
+
+    def _context(self, batch: dict[str, Tensor], generator: torch.Generator | None, training: bool) -> Tensor:
+        calib = batch["calib"].float()
+        if self.config.cal_mode == "random_input":
+            # The ablation withholds the calibration both in training and at test.
+            calib = randn(tuple(calib.shape), generator, calib.device)
+        elif training and self.config.calib_noise > 0:
+            calib = calib + self.config.calib_noise * randn(tuple(calib.shape), generator, calib.device)
+        padded = F.pad(calib, (0, self.config.action_dim - calib.shape[-1]))
+        return padded[:, None, :].expand(-1, self.config.horizon, -1)
+
+    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: Tensor | None) -> Tensor:
+        assert context is not None
+        enc = self.unet.encode(x_t, t, cond)
+        _, levels = self.cal_decoder(self.unet.encode(context, t, cond), return_levels=True)
+        if self.cal_gates is not None:
+            levels = [gate(level) for gate, level in zip(self.cal_gates, levels)]
+        return self.unet.final(self.unet.decode(enc, residuals=levels))

@@ -1,0 +1,91 @@
+"""Diffusion Policy (Chi et al. 2023) over RGB-D + state histories; with the flow objective, FP.
+
+Observation features of the whole history form one global FiLM condition of a ConditionalUnet1D
+that denoises the [B, horizon, action_dim] action chunk (SPEC §7). Which objective trains and
+samples it (DDPM/DDIM or rectified flow) is the only difference between DP and FP.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from anyview.data.dataset import Normalizer
+from anyview.errors import BadConfigError, UnknownNameError
+from anyview.nn.encoders import CropAugment, ObsEncoder, RgbdEncoder, StateMLP, resnet18_gn, small_cnn
+from anyview.nn.unet1d import ConditionalUnet1D
+from anyview.policies.base import Policy, PolicyConfig
+from anyview.policies.objectives import DiffusionObjective, FlowObjective, Objective
+
+ENCODERS = {"small_cnn": small_cnn, "resnet18_gn": resnet18_gn}
+# Which objective each policy name trains with; the calibration variants share DP's / FP's.
+OBJECTIVES = {"dp": "diffusion", "cal_dp": "diffusion", "fp": "flow", "cal_fp": "flow"}
+
+
+def make_objective(config: PolicyConfig) -> Objective:
+    kind = OBJECTIVES.get(config.policy)
+    if kind is None:
+        raise UnknownNameError("policy", config.policy, OBJECTIVES)
+    if kind == "flow":
+        return FlowObjective(config.num_inference_steps)
+    return DiffusionObjective(config.num_train_timesteps, config.num_inference_steps, config.sampler)
+
+
+def make_obs_encoder(config: PolicyConfig) -> ObsEncoder:
+    if config.encoder not in ENCODERS:
+        raise UnknownNameError("encoder", config.encoder, ENCODERS)
+    if config.crop is not None and config.crop > config.image_size:
+        raise BadConfigError(f"crop {config.crop} is larger than image_size {config.image_size}")
+    backbone = ENCODERS[config.encoder](4, config.encoder_dim)
+    crop = CropAugment(config.crop) if config.crop else None
+    state_mlp = StateMLP(config.state_dim, config.state_embed_dim, config.state_embed_dim)
+    return ObsEncoder(RgbdEncoder(backbone, crop), state_mlp, config.n_obs)
+
+
+class DiffusionPolicy(Policy):
+    def __init__(self, config: PolicyConfig, normalizer: Normalizer | None = None) -> None:
+        super().__init__()
+        self.config = config
+        self.normalizer = normalizer
+        self.objective = make_objective(config)
+        self.obs_encoder = make_obs_encoder(config)
+        self.unet = ConditionalUnet1D(
+            input_dim=config.action_dim,
+            global_cond_dim=self.obs_encoder.out_dim,
+            diffusion_step_embed_dim=config.diffusion_step_embed_dim,
+            down_dims=tuple(config.down_dims),
+            kernel_size=config.kernel_size,
+            n_groups=config.n_groups,
+        )
+
+    # --- hooks the calibration variant overrides ------------------------------------------------
+
+    def _context(self, batch: dict[str, Tensor], generator: torch.Generator | None, training: bool) -> Tensor | None:
+        """Per-batch input besides the observations (the calibration sequence in Cal. DP)."""
+        return None
+
+    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: Tensor | None) -> Tensor:
+        return self.unet(x_t, t, cond)
+
+    # --- the Policy contract ------------------------------------------------------------------
+
+    def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+        """``generator`` (optional) fixes noise and timesteps, e.g. to overfit one batch in tests."""
+        cond = self.obs_encoder(batch)
+        context = self._context(batch, generator, training=True)
+        return self.objective.loss(lambda x, t: self._net(x, t, cond, context), batch["action"].float(), generator)
+
+    @torch.no_grad()
+    def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+        # The caller picks train/eval mode (eval gives the centre crop); sampling never needs grads.
+        if self.normalizer is None:
+            raise BadConfigError("predict_action needs the normaliser the policy was trained with")
+        obs = dict(obs, state=self.normalizer.normalize("state", obs["state"].float()))
+        cond = self.obs_encoder(obs)
+        context = self._context(obs, generator, training=False)
+        shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
+        x = self.objective.sample(lambda x, t: self._net(x, t, cond, context), shape, generator, cond.device)
+        return self.normalizer.unnormalize("action", x)
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
