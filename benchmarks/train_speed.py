@@ -45,6 +45,7 @@ def main(argv=None):
     from anyview.data.dataset import Normalizer
     from anyview.policies import make_policy
     from anyview.policies.base import PolicyConfig
+    from anyview.policies.dp.modeling import make_objective
     from anyview.train import TrainConfig, load_preset
 
     cfg = TrainConfig.from_dict(load_preset(args.preset))
@@ -81,6 +82,7 @@ def main(argv=None):
         lat = {}
         for sampler, steps in (("ddim", cfg.policy.num_inference_steps), ("ddpm", cfg.policy.num_train_timesteps)):
             pol.config.sampler = sampler
+            pol.objective = make_objective(pol.config)  # the sampler is fixed when the objective is built
             with torch.no_grad():
                 pol.predict_action(obs)
                 ts = []

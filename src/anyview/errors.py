@@ -19,4 +19,5 @@ class UnknownNameError(AnyviewError, ValueError):
     def __init__(self, kind: str, name: str, valid: Iterable[str], where: str = ""):
         self.kind, self.name, self.valid = kind, name, sorted(valid)
         where = f" {where}" if where else ""
-        super().__init__(f"unknown {kind} {name!r}{where}; valid {kind}s: {', '.join(self.valid)}")
+        plural = kind[:-1] + "ies" if kind.endswith("y") else kind + "s"
+        super().__init__(f"unknown {kind} {name!r}{where}; valid {plural}: {', '.join(self.valid)}")
