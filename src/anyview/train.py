@@ -315,8 +315,13 @@ def train(
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    # Everything that can be refused is checked before the run folder is touched.
+    init_ck = load_checkpoint(init) if init is not None else None
+    base_name = "dp" if policy_name == "cal_dp" else "fp"
+    if init_ck is not None and init_ck["policy_config"]["policy"] != base_name:
+        raise TrainingError(f"--init {init} is a {init_ck['policy_config']['policy']} checkpoint; {policy_name} needs a trained {base_name}")
     ds, train_eps, val_eps = _datasets(dataset, cfg)
+    out.mkdir(parents=True, exist_ok=True)
     normalizer: Normalizer = ds.normalizer
     normalizer.save(out / "stats.json")
     meta = {"dataset": str(dataset), "task": ds.task, "train_episodes": train_eps, "val_episodes": val_eps}
@@ -331,16 +336,12 @@ def train(
         r = train_stage(policy, ds, cfg, out, cfg.epochs, progress=progress, desc=policy_name)
         return {"run": str(out), **r}
 
-    base_name = "dp" if policy_name == "cal_dp" else "fp"
     if init is None:
         base = make_policy(PolicyConfig.from_dict({**pcfg.to_dict(), "policy": base_name}), normalizer)
         train_stage(base, ds, cfg, out / "stage1", cfg.epochs, progress=progress, desc=f"stage 1 ({base_name})")
         stage1 = base.state_dict()
     else:
-        ck = load_checkpoint(init)
-        if ck["policy_config"]["policy"] != base_name:
-            raise TrainingError(f"--init {init} is a {ck['policy_config']['policy']} checkpoint; {policy_name} needs a trained {base_name}")
-        stage1 = ck["model"]
+        stage1 = init_ck["model"]
     policy = make_policy(pcfg, normalizer)
     policy.load_stage1(stage1)
     policy.start_stage2()
