@@ -316,6 +316,8 @@ def train(
     random.seed(cfg.seed)
     out = Path(out)
     # Everything that can be refused is checked before the run folder is touched.
+    if init is not None and policy_name not in ("cal_dp", "cal_fp"):
+        raise BadConfigError(f"--init starts stage 2 of cal_dp / cal_fp; {policy_name} has no stage 2")
     init_ck = load_checkpoint(init) if init is not None else None
     base_name = "dp" if policy_name == "cal_dp" else "fp"
     if init_ck is not None and init_ck["policy_config"]["policy"] != base_name:
