@@ -21,6 +21,7 @@ from anyview.sim.tasks.common import (
     add_fixture,
     base_to_world,
     down,
+    front_view,
     geoms_of,
     grasp_yaw,
     in_contact,
@@ -69,14 +70,7 @@ class ClassifyFruits(Task):
             (Box(lo=(1.5, -1.0, 1.5), hi=(2.2, 1.0, 2.0)),), target, (22.0, 26.0), jitter=(0.04, 0.04, 0.02)
         )
         return {
-            "default": ViewSpace(
-                name="default",
-                boxes=(Box(lo=(1.25, -0.7, 0.35), hi=(1.7, 0.7, 0.8)),),
-                target=target,
-                target_jitter=(0.04, 0.04, 0.02),
-                fovy=(45.0, 50.0),
-                description="in front of the table, 0.8-1.3 m from the boxes",
-            ),
+            "default": front_view(target, box=Box(lo=(1.25, -0.7, 0.35), hi=(1.7, 0.7, 0.8)), jitter=(0.04, 0.04, 0.02)),
             "paper": paper,
             **y_ablation_spaces(paper),
         }

@@ -23,6 +23,7 @@ from anyview.sim.tasks.common import (
     add_fixture,
     base_to_world,
     down,
+    front_view,
     geoms_of,
     in_contact,
     paper_view,
@@ -76,14 +77,7 @@ class PlanPath(Task):
             (Box(lo=(1.0, -2.0, 1.8), hi=(2.5, 0.5, 3.0)),), target, (22.0, 26.0), jitter=(0.04, 0.04, 0.02)
         )
         return {
-            "default": ViewSpace(
-                name="default",
-                boxes=(Box(lo=(1.3, -0.8, 0.4), hi=(1.8, 0.8, 0.9)),),
-                target=target,
-                target_jitter=(0.04, 0.04, 0.02),
-                fovy=(45.0, 50.0),
-                description="in front of the table, 0.9-1.5 m from the walls",
-            ),
+            "default": front_view(target, box=Box(lo=(1.3, -0.8, 0.4), hi=(1.8, 0.8, 0.9)), jitter=(0.04, 0.04, 0.02)),
             "paper": paper,
             **y_ablation_spaces(paper),
         }

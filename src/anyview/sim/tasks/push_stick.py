@@ -24,6 +24,7 @@ from anyview.sim.tasks.common import (
     base_to_world,
     body_yaw,
     down,
+    front_view,
     geoms_of,
     in_contact,
     paper_view,
@@ -124,14 +125,7 @@ class PushStick(Task):
             (Box(lo=(0.5, -2.0, 2.0), hi=(2.0, 1.0, 4.0)),), target, (16.0, 22.0), jitter=(0.04, 0.04, 0.02)
         )
         return {
-            "default": ViewSpace(
-                name="default",
-                boxes=(Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8)),),
-                target=target,
-                target_jitter=(0.04, 0.04, 0.02),
-                fovy=(45.0, 50.0),
-                description="in front of the table, 0.8-1.4 m from the passage",
-            ),
+            "default": front_view(target, box=Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8)), jitter=(0.04, 0.04, 0.02)),
             "paper": paper,
             **y_ablation_spaces(paper),
         }
