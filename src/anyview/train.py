@@ -170,9 +170,11 @@ def train_stage(
     progress: bool = True,
     desc: str = "train",
     on_step=None,
+    data_meta: dict | None = None,
 ) -> dict:
     """Train ``policy`` (its ``params`` only) for ``epochs`` on ``ds``; resumes from ``run``.
-    ``on_step(step)`` is called after every optimiser step (hooks, tests)."""
+    ``on_step(step)`` is called after every optimiser step (hooks, tests). ``data_meta``
+    (task, store seeds, ...) is kept in every checkpoint so the evaluator can check its seeds."""
     from anyview.nn.ema import EMA
 
     params = [p for p in (params if params is not None else policy.parameters()) if p.requires_grad]
@@ -208,6 +210,7 @@ def train_stage(
             "config": cfg.to_dict(),
             "policy_config": policy.config.to_dict(),
             "normalizer": policy.normalizer.to_json(),
+            "data": data_meta or {},
         }
 
     log = (run / "metrics.jsonl").open("a")
@@ -295,6 +298,22 @@ def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None):
     return ds, train_eps, val_eps
 
 
+def _data_meta(dataset: str | Path) -> dict:
+    """What the evaluator checks against: the task, the camera setup and every scene seed of
+    the store (validation episodes included; evaluation seeds must avoid them all)."""
+    from anyview.data.store import open_store
+
+    root = open_store(dataset, check_values=False)
+    attrs = dict(root.attrs)
+    return {
+        "dataset": str(dataset),
+        "task": attrs.get("task"),
+        "view_space": attrs.get("view_space"),
+        "image_size": attrs.get("image_size"),
+        "seeds": [int(s) for s in root["meta/seed"][:]],
+    }
+
+
 def train(
     policy_name: str,
     dataset: str | Path,
@@ -327,6 +346,7 @@ def train(
     normalizer: Normalizer = ds.normalizer
     normalizer.save(out / "stats.json")
     meta = {"dataset": str(dataset), "task": ds.task, "train_episodes": train_eps, "val_episodes": val_eps}
+    data_meta = _data_meta(dataset)
     (out / "config.yaml").write_text(yaml.safe_dump({"policy_name": policy_name, **meta, **cfg.to_dict()}, sort_keys=False))
 
     cal = policy_name in ("cal_dp", "cal_fp")
@@ -335,19 +355,19 @@ def train(
         policy = make_policy(pcfg, normalizer)
         if cal:
             policy.start_stage2()  # from_scratch: the whole calibration policy, one stage
-        r = train_stage(policy, ds, cfg, out, cfg.epochs, progress=progress, desc=policy_name)
+        r = train_stage(policy, ds, cfg, out, cfg.epochs, progress=progress, desc=policy_name, data_meta=data_meta)
         return {"run": str(out), **r}
 
     if init is None:
         base = make_policy(PolicyConfig.from_dict({**pcfg.to_dict(), "policy": base_name}), normalizer)
-        train_stage(base, ds, cfg, out / "stage1", cfg.epochs, progress=progress, desc=f"stage 1 ({base_name})")
+        train_stage(base, ds, cfg, out / "stage1", cfg.epochs, progress=progress, desc=f"stage 1 ({base_name})", data_meta=data_meta)
         stage1 = base.state_dict()
     else:
         stage1 = init_ck["model"]
     policy = make_policy(pcfg, normalizer)
     policy.load_stage1(stage1)
     policy.start_stage2()
-    r = train_stage(policy, ds, cfg, out / "stage2", cfg.stage2_epochs, params=policy.trainable_parameters(), progress=progress, desc=f"stage 2 ({policy_name})")
+    r = train_stage(policy, ds, cfg, out / "stage2", cfg.stage2_epochs, params=policy.trainable_parameters(), progress=progress, desc=f"stage 2 ({policy_name})", data_meta=data_meta)
     return {"run": str(out), **r}
 
 
