@@ -12,7 +12,6 @@ import anyview  # noqa: F401  (sets the headless GL backend before mujoco is imp
 from anyview.errors import AnyviewError
 
 NOT_YET = {
-    "eval": "evaluate a checkpoint closed-loop",
     "calibrate": "checkerboard camera calibration",
     "benchmark": "run a benchmark suite",
 }
@@ -146,6 +145,25 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    from anyview.evaluation import EvalConfig, evaluate
+
+    cfg = EvalConfig(
+        checkpoint=args.checkpoint, task=args.task, episodes=args.episodes, seed=args.seed, protocol=args.protocol,
+        n_views=args.n_views, calib_noise=args.calib_noise, view_space=args.view_space,
+        n_action_steps=args.n_action_steps, workers=args.workers, videos=args.videos, image_size=args.image_size,
+        use_ema=not args.no_ema,
+    )  # fmt: skip
+    info = evaluate(cfg, args.out)
+    a = info["aggregated"]
+    print(
+        f"{info['task']} {info['policy']} ({info['protocol']}, view space {info['view_space']}, calib noise {info['calib_noise']}): "
+        f"success {a['pc_success']:.1f}% ({a['n_success']}/{a['n_episodes']}, 95% CI {a['ci95_low']:.1f}-{a['ci95_high']:.1f}%) "
+        f"in {a['eval_s']:.0f} s; wrote {args.out}/eval_info.json"
+    )
+    return 0
+
+
 def _not_implemented(name: str):
     def run(args: argparse.Namespace) -> int:
         print(f"anyview {name}: not implemented yet", file=sys.stderr)
@@ -237,6 +255,36 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-steps", type=int, help="stop each stage after this many optimiser steps")
     s.add_argument("overrides", nargs="*", help="key=value settings, e.g. lr=1e-4 policy.cal_mode=no_freeze policy.calib_noise=0.1")
     s.set_defaults(func=cmd_train)
+
+    s = sub.add_parser(
+        "eval",
+        help="evaluate a checkpoint closed-loop from unseen viewpoints",
+        description="Roll a trained policy out in the simulator: it sees the last n_obs observations and executes "
+        "--n-action-steps of each predicted chunk; an episode ends on success, failure or the task's step limit. "
+        "Writes OUT/eval_info.json (per-episode results, success rate with a 95%% Wilson interval), videos of the "
+        "first --videos episodes with the predicted end-effector path drawn in, and OUT/contact_sheet.png. "
+        "Results are identical for any --workers.",
+    )
+    s.add_argument("--checkpoint", required=True, help="a checkpoint (.pt) or run folder from `anyview train`; "
+                   "or `expert` / `random`: the scripted expert or random targets, as references")  # fmt: skip
+    s.add_argument("--task", required=True, help="task name (must be the task the checkpoint was trained on)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--episodes", type=int, default=50, help="number of episodes (default: 50, as the paper)")
+    s.add_argument("--seed", type=int, default=100000, help="first episode seed; episode i uses seed+i; must not "
+                   "overlap the training store's seeds (default: 100000)")  # fmt: skip
+    s.add_argument("--protocol", default="free-view", help="free-view: a new viewpoint and object placement each "
+                   "episode (paper Table 2, default); multi-view: --n-views fixed viewpoints, objects near the centre (Table 12)")  # fmt: skip
+    s.add_argument("--n-views", type=int, default=5, help="multi-view: number of fixed viewpoints (default: 5)")
+    s.add_argument("--calib-noise", type=float, default=0.0, help="std of Gaussian noise added to the 7-D calibration the "
+                   "policy is given, fixed per episode (paper Tables 9-11; default: 0)")  # fmt: skip
+    s.add_argument("--view-space", help="evaluate in this view space of the task (default: the training store's)")
+    s.add_argument("--n-action-steps", type=int, default=8, help="actions of each predicted chunk executed before "
+                   "predicting again (default: 8)")  # fmt: skip
+    s.add_argument("--workers", type=int, default=2, help="rollout processes, one torch thread each (default: 2)")
+    s.add_argument("--videos", type=int, default=0, help="write MP4s of the first K episodes (default: 0)")
+    s.add_argument("--image-size", type=int, help="expert/random only: image size (policies use their own)")
+    s.add_argument("--no-ema", action="store_true", help="use the raw weights instead of the EMA weights")
+    s.set_defaults(func=cmd_eval)
 
     for name, help_text in NOT_YET.items():
         s = sub.add_parser(name, help=f"{help_text} (not implemented yet)", description=f"{help_text} (not implemented yet)")

@@ -18,6 +18,7 @@ import numpy as np
 from anyview import geometry as geo
 from anyview.errors import BadConfigError, UnknownNameError
 from anyview.sim.camera import Camera, ViewSpace
+from anyview.sim.placement import CentredRng
 from anyview.sim.render import RenderSettings, RgbdRenderer
 from anyview.sim.scene import CONTROL_FREQ, Scene, TaskEnv
 from anyview.sim.tasks import Task, make_task
@@ -88,14 +89,17 @@ class FreeViewEnv:
         return CONTROL_FREQ
 
     # ------------------------------------------------------------------ episode
-    def reset(self, seed: int, camera: Camera | None = None) -> tuple[dict, dict]:
-        """Start the episode of ``seed``; ``camera`` overrides the sampled viewpoint."""
+    def reset(self, seed: int, camera: Camera | None = None, object_spread: float = 1.0) -> tuple[dict, dict]:
+        """Start the episode of ``seed``; ``camera`` overrides the sampled viewpoint;
+        ``object_spread`` < 1 places the objects within that central fraction of the task's
+        ranges (see :mod:`anyview.sim.placement`)."""
         scene_ss, robot_ss, camera_ss = np.random.SeedSequence(int(seed)).spawn(3)
         self._rs.reset()  # mj_resetData + robot to its home pose + controller reset
         s = self.scene
         q0 = self._init_qpos + np.random.default_rng(robot_ss).uniform(-1, 1, len(self._init_qpos)) * self.init_joint_noise
         s.data.qpos[self._arm_qpos_adr] = q0
-        self.task.reset(s, np.random.default_rng(scene_ss))
+        scene_rng = np.random.default_rng(scene_ss)
+        self.task.reset(s, scene_rng if object_spread >= 1.0 else CentredRng(scene_rng, object_spread))
         s.forward()
         self._rs.robots[0].composite_controller.reset()
         self.camera = camera or self.view_space.sample(np.random.default_rng(camera_ss), self.width, self.height)

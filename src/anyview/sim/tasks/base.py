@@ -41,6 +41,10 @@ class Task(abc.ABC):
     # Check ``failure`` after every physics substep (2 ms), not only every control step
     # (100 ms): a brief touch of a wall must not slip through.
     failure_every_substep: ClassVar[bool] = False
+    # Central fraction of every placement range used by the multi-view "stable objects"
+    # protocol (paper Table 12); tasks whose placements must keep a minimum separation
+    # (rejection sampling) need a wider one.
+    stable_spread: ClassVar[float] = 0.3
 
     @abc.abstractmethod
     def view_spaces(self) -> dict[str, ViewSpace]:

@@ -60,6 +60,7 @@ def _bin_mjcf(name: str, y: float) -> str:
 class ClassifyFruits(Task):
     name = "classify_fruits"
     description = "put the apple, the lemon and the plum into the boxes of their colour"
+    stable_spread = 0.6  # three fruits 9 cm apart must still fit
     max_steps = 180
     workspace = Box(lo=(0.35, -0.3, TABLE_TOP_Z), hi=(0.82, 0.3, 0.2))
     order = ("apple", "lemon", "plum")

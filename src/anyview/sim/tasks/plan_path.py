@@ -68,6 +68,7 @@ class PlanPath(Task):
     name = "plan_path"
     description = "move the gripper from left to right through the gaps between the red walls to the green disc"
     failure_every_substep = True  # touching a wall at all is the failure
+    stable_spread = 0.5  # the two gaps must stay MIN_GAP_SHIFT apart
     max_steps = 120
     workspace = Box(lo=(0.3, -0.36, TABLE_TOP_Z), hi=(0.8, 0.36, 0.12))
 

@@ -1,0 +1,125 @@
+"""What acts in an evaluation rollout: a trained policy behind an observation history.
+
+:class:`ChunkAgent` turns a policy's contract (observation history in, action chunk out; see
+:class:`anyview.policies.base.Policy`) into one action per control step: it keeps the last
+``n_obs`` observations (the first one repeated before the episode has that many, as the
+training windows do), asks for a chunk when its queue is empty and executes the first
+``n_action_steps`` actions of it. Everything random in an episode — the sampling noise and
+the calibration noise — comes from the episode's seed, so an episode's result does not depend
+on which process ran it or what ran before.
+
+:class:`ExpertPolicy` and :class:`RandomPolicy` obey the same contract; the tests put them
+through this same loop (the expert must succeed, a random policy must not).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+
+from anyview import geometry as geo
+
+# Streams of an episode's seed used here; the environment uses SeedSequence(seed).spawn(3).
+_SAMPLING_STREAM = 11
+_CALIB_STREAM = 12
+
+
+def history_batch(history: list[dict], calib: np.ndarray, device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+    """Batch-of-one tensors of an observation history, in the layout policies train on:
+    rgb uint8 [1,n,3,H,W], depth metres [1,n,1,H,W], state [1,n,9] (un-normalised),
+    calib [1,7] (what the policy is told), intrinsics [1,4], extrinsics [1,4,4]."""
+    last = history[-1]
+    out = {"state": torch.from_numpy(np.stack([o["state"] for o in history]).astype(np.float32))[None]}
+    if "rgb" in last:
+        rgb = np.stack([o["rgb"] for o in history]).transpose(0, 3, 1, 2)
+        out["rgb"] = torch.from_numpy(np.ascontiguousarray(rgb))[None]
+        out["depth"] = torch.from_numpy(np.stack([o["depth"] for o in history]).astype(np.float32)[:, None] / 1000.0)[None]
+    out["calib"] = torch.from_numpy(np.asarray(calib, np.float32))[None]
+    out["intrinsics"] = torch.from_numpy(np.asarray(last["intrinsics"], np.float32))[None]
+    out["extrinsics"] = torch.from_numpy(np.asarray(last["extrinsics"], np.float32))[None]
+    return {k: v.to(device) for k, v in out.items()}
+
+
+class ChunkAgent:
+    """Runs a chunk-predicting policy one control step at a time."""
+
+    def __init__(self, policy, n_obs: int, n_action_steps: int, calib_noise: float = 0.0, device: str = "cpu"):
+        if n_action_steps < 1:
+            raise ValueError(f"n_action_steps must be >= 1, got {n_action_steps}")
+        self.policy = policy
+        self.n_obs = int(n_obs)
+        self.n_action_steps = int(n_action_steps)
+        self.calib_noise = float(calib_noise)
+        self.device = device
+        self.plan: np.ndarray | None = None  # the last predicted chunk [horizon, 9], base frame
+
+    def reset(self, seed: int, env=None) -> None:
+        ss = np.random.SeedSequence([int(seed), _SAMPLING_STREAM])
+        self.generator = torch.Generator(device=self.device).manual_seed(int(ss.generate_state(1, np.uint64)[0]) >> 1)
+        # A miscalibrated camera is off by the same amount for the whole episode.
+        self.calib_offset = np.random.default_rng([int(seed), _CALIB_STREAM]).normal(0.0, 1.0, 7) * self.calib_noise
+        self.history: deque = deque(maxlen=self.n_obs)
+        self.queue: deque = deque()
+        self.plan = None
+        if hasattr(self.policy, "reset"):
+            self.policy.reset(env)
+
+    def told_calib(self, obs: dict) -> np.ndarray:
+        """The calibration the policy is given: the true one plus this episode's noise."""
+        return np.asarray(obs["calib"], np.float64) + self.calib_offset
+
+    def act(self, obs: dict) -> np.ndarray:
+        if not self.history:
+            self.history.extend([obs] * self.n_obs)
+        else:
+            self.history.append(obs)
+        if not self.queue:
+            batch = history_batch(list(self.history), self.told_calib(obs), self.device)
+            chunk = self.policy.predict_action(batch, generator=self.generator)[0].detach().cpu().numpy().astype(np.float64)
+            if not np.all(np.isfinite(chunk)):
+                raise FloatingPointError("the policy predicted a non-finite action")
+            self.plan = chunk
+            self.queue.extend(chunk[: self.n_action_steps])
+        return self.queue.popleft()
+
+
+class ExpertPolicy:
+    """The task's scripted expert behind the policy contract: a chunk of one action from the
+    newest state of the history (so the history must end with the current frame)."""
+
+    horizon = 1
+
+    def reset(self, env) -> None:
+        self.env = env
+
+    def predict_action(self, obs: dict[str, torch.Tensor], generator=None) -> torch.Tensor:
+        state = obs["state"][0, -1].cpu().numpy()
+        a = self.env.expert.act({"state": state})
+        return torch.from_numpy(np.asarray(a, np.float32))[None, None]
+
+
+class RandomPolicy:
+    """Uniformly random targets in the task's workspace, gripper pointing down with a random
+    yaw, random finger openings: a floor any trained policy must beat."""
+
+    horizon = 8
+
+    def reset(self, env) -> None:
+        self.workspace = env.task.workspace
+        self.finger_range = env.scene.finger_range
+
+    def predict_action(self, obs: dict[str, torch.Tensor], generator=None) -> torch.Tensor:
+        g = generator
+        u = torch.rand(self.horizon, 6, generator=g, dtype=torch.float64).numpy()
+        lo, hi = np.asarray(self.workspace.lo), np.asarray(self.workspace.hi)
+        chunk = []
+        for k in range(self.horizon):
+            pos = lo + u[k, :3] * (hi - lo)
+            yaw = (u[k, 3] * 2 - 1) * np.pi
+            quat = geo.quat_mul(geo.quat_from_rotvec([0.0, 0.0, yaw]), [0.0, 1.0, 0.0, 0.0])
+            fr = self.finger_range
+            fingers = fr[:, 0] + u[k, 4:6] * (fr[:, 1] - fr[:, 0])
+            chunk.append(np.concatenate([pos, quat, fingers]))
+        return torch.from_numpy(np.asarray(chunk, np.float32))[None]

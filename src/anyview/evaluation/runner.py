@@ -1,0 +1,213 @@
+"""`anyview eval`: closed-loop success of a checkpoint from unseen viewpoints (SPEC §5, §8).
+
+Episodes run in ``workers`` processes; each episode is a pure function of its seed (scene,
+camera, sampling noise, calibration noise) and every process runs torch on one thread, so
+``eval_info.json`` is the same for any number of workers (timings aside).
+
+``checkpoint`` may also name a reference agent: ``expert`` (the task's scripted expert, which
+checks the loop itself) or ``random`` (random targets in the workspace: the floor).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import anyview
+from anyview.errors import BadConfigError, UnknownNameError
+from anyview.evaluation.rollout import PROTOCOLS, EpisodeSpec, episode_specs, fixed_views, run_episode, wilson_interval
+
+REFERENCE_AGENTS = ("expert", "random")
+
+
+@dataclass
+class EvalConfig:
+    checkpoint: str
+    task: str
+    episodes: int = 50
+    seed: int = 100_000
+    protocol: str = "free-view"
+    n_views: int = 5  # multi-view: number of fixed viewpoints
+    calib_noise: float = 0.0
+    view_space: str | None = None  # None: the training store's view space
+    n_action_steps: int = 8
+    workers: int = 2
+    videos: int = 0
+    image_size: int | None = None  # reference agents only (policies use their own)
+    use_ema: bool = True
+    extra: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- agent building
+def _describe(cfg: EvalConfig) -> dict:
+    """What the checkpoint is and what it was trained on, checked before anything runs."""
+    if cfg.checkpoint in REFERENCE_AGENTS:
+        return {"policy": cfg.checkpoint, "n_obs": 2, "horizon": 8 if cfg.checkpoint == "random" else 1,
+                "image_size": cfg.image_size or 64, "data": {}, "checkpoint_file": None}  # fmt: skip
+    from anyview.train import load_checkpoint
+
+    ck = load_checkpoint(cfg.checkpoint)
+    pc = ck.get("policy_config") or {}
+    return {"policy": pc.get("policy"), "n_obs": pc.get("n_obs", 8), "horizon": pc.get("horizon", 8),
+            "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step")}  # fmt: skip
+
+
+def _make_agent(cfg: EvalConfig, desc: dict):
+    from anyview.evaluation.agents import ChunkAgent, ExpertPolicy, RandomPolicy
+
+    if cfg.checkpoint == "expert":
+        policy = ExpertPolicy()
+    elif cfg.checkpoint == "random":
+        policy = RandomPolicy()
+    else:
+        from anyview.train import load_policy
+
+        policy = load_policy(cfg.checkpoint, use_ema=cfg.use_ema)
+    return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise)
+
+
+def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
+    from anyview.sim.tasks import TASKS, make_task
+
+    if cfg.task not in TASKS:
+        raise UnknownNameError("task", cfg.task, TASKS)
+    if cfg.protocol not in PROTOCOLS:
+        raise UnknownNameError("protocol", cfg.protocol, PROTOCOLS)
+    for name, v, lo in (("--episodes", cfg.episodes, 1), ("--workers", cfg.workers, 1), ("--n-action-steps", cfg.n_action_steps, 1), ("--n-views", cfg.n_views, 1)):
+        if v < lo:
+            raise BadConfigError(f"{name} must be >= {lo}, got {v}")
+    if cfg.videos < 0:
+        raise BadConfigError(f"--videos must be >= 0, got {cfg.videos}")
+    if not np.isfinite(cfg.calib_noise) or cfg.calib_noise < 0:
+        raise BadConfigError(f"--calib-noise must be a finite number >= 0, got {cfg.calib_noise}")
+    if cfg.checkpoint not in REFERENCE_AGENTS and cfg.n_action_steps > desc["horizon"]:
+        raise BadConfigError(f"--n-action-steps {cfg.n_action_steps} exceeds the policy's horizon of {desc['horizon']}")
+    data = desc["data"]
+    if data.get("task") and data["task"] != cfg.task:
+        raise BadConfigError(f"{cfg.checkpoint} was trained on task {data['task']!r}, not {cfg.task!r}")
+    overlap = sorted(set(seeds) & set(data.get("seeds", [])))
+    if overlap:
+        shown = ", ".join(map(str, overlap[:8])) + (" ..." if len(overlap) > 8 else "")
+        raise BadConfigError(
+            f"evaluation seeds overlap the training store's scene seeds ({len(overlap)} shared: {shown}); "
+            f"pick another --seed (the store used {min(data['seeds'])}-{max(data['seeds'])})"
+        )
+    view_space = cfg.view_space or data.get("view_space") or "default"
+    spaces = make_task(cfg.task).view_spaces()
+    if view_space not in spaces:
+        raise UnknownNameError("view space", view_space, spaces, f"for task {cfg.task}")
+    return view_space
+
+
+# --------------------------------------------------------------------------- workers
+_W: dict = {}
+
+
+def _init_worker(cfg: EvalConfig, desc: dict, view_space: str) -> None:
+    from anyview.sim.env import FreeViewEnv
+
+    torch.set_num_threads(1)  # the same arithmetic in every process, whatever the worker count
+    env = FreeViewEnv(cfg.task, image_size=desc["image_size"], view_space=view_space)
+    cams = fixed_views(env, cfg.seed, cfg.n_views) if cfg.protocol == "multi-view" else None
+    _W.update(env=env, agent=_make_agent(cfg, desc), cams=cams, videos=cfg.videos)
+
+
+def _run(spec: EpisodeSpec) -> dict:
+    cam = _W["cams"][spec.view] if spec.view is not None else None
+    with torch.inference_mode():
+        return run_episode(_W["env"], _W["agent"], spec, camera=cam, record=spec.episode < _W["videos"])
+
+
+def _results(cfg: EvalConfig, desc: dict, view_space: str, specs: list[EpisodeSpec]):
+    if cfg.workers == 1 or len(specs) == 1:
+        threads = torch.get_num_threads()
+        try:
+            _init_worker(cfg, desc, view_space)
+            for s in specs:
+                yield _run(s)
+        finally:
+            torch.set_num_threads(threads)
+            if "env" in _W:
+                _W.pop("env").close()
+            _W.clear()
+        return
+    ctx = mp.get_context("spawn")  # fresh GL contexts per process
+    with ctx.Pool(min(cfg.workers, len(specs)), initializer=_init_worker, initargs=(cfg, desc, view_space)) as pool:
+        yield from pool.imap_unordered(_run, specs)
+
+
+# --------------------------------------------------------------------------- the command
+def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
+    """Run the evaluation and write ``out/eval_info.json`` (+ videos, contact sheet)."""
+    from anyview.sim.tasks import TASKS
+
+    out = Path(out)
+    desc = _describe(cfg)
+    stable = TASKS[cfg.task].stable_spread if cfg.task in TASKS else 1.0
+    specs = episode_specs(cfg.protocol, cfg.episodes, cfg.seed, cfg.n_views, stable) if cfg.protocol in PROTOCOLS else []
+    view_space = _validate(cfg, desc, [s.seed for s in specs])
+    out.mkdir(parents=True, exist_ok=True)
+
+    t0 = time.time()
+    rows: dict[int, dict] = {}
+    recorded: dict[int, list] = {}
+    bar = tqdm(total=len(specs), desc=f"eval {cfg.task}", unit="ep", disable=not progress)
+    for r in _results(cfg, desc, view_space, specs):
+        row = r["row"]
+        rows[row["episode"]] = row
+        if r["frames"] is not None:
+            recorded[row["episode"]] = r["frames"]
+        k = sum(x["success"] for x in rows.values())
+        bar.update(1)
+        bar.set_postfix(success=f"{k}/{len(rows)} ({100 * k / len(rows):.0f}%)")
+    bar.close()
+    eval_s = time.time() - t0
+
+    per_episode = [rows[i] for i in sorted(rows)]
+    k, n = sum(r["success"] for r in per_episode), len(per_episode)
+    lo, hi = wilson_interval(k, n)
+    videos = []
+    if recorded:
+        from anyview.evaluation.video import contact_sheet, write_episode_video
+
+        for i in sorted(recorded):
+            videos.append(str(write_episode_video(recorded[i], rows[i], out / "videos" / f"episode_{i:03d}.mp4")))
+        sheet = str(contact_sheet([(recorded[i], rows[i]) for i in sorted(recorded)], out / "contact_sheet.png"))
+    info = {
+        "task": cfg.task,
+        "checkpoint": str(cfg.checkpoint),
+        "policy": desc["policy"],
+        "train_step": desc.get("step"),
+        "protocol": cfg.protocol,
+        "view_space": view_space,
+        "n_views": cfg.n_views if cfg.protocol == "multi-view" else None,
+        "calib_noise": cfg.calib_noise,
+        "n_action_steps": cfg.n_action_steps,
+        "image_size": desc["image_size"],
+        "seeds": [s.seed for s in specs],
+        "anyview_version": anyview.__version__,
+        "per_episode": per_episode,
+        "aggregated": {
+            "pc_success": 100.0 * k / n,
+            "n_success": k,
+            "n_episodes": n,
+            "ci95_low": 100.0 * lo,
+            "ci95_high": 100.0 * hi,
+            "eval_s": eval_s,
+            "episodes_per_min": 60.0 * n / max(eval_s, 1e-9),
+        },
+        "run": {"workers": cfg.workers},
+        "videos": videos,
+        "contact_sheet": sheet if recorded else None,
+    }
+    tmp = out / ".eval_info.json.tmp"
+    tmp.write_text(json.dumps(info, indent=1))
+    tmp.replace(out / "eval_info.json")  # an interrupted run never leaves a half-written file
+    return info
