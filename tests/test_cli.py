@@ -43,7 +43,7 @@ def test_gallery_writes_a_grid(tmp_path):
 
 
 def test_unbuilt_commands_say_so():
-    r = run("eval", "--checkpoint", "x.pt", "--task", "pick_cube", "--out", "ev")
+    r = run("calibrate", "--images", "x", "--board", "9x6", "--square", "0.03", "--out", "c.json")
     assert r.returncode == 2 and "not implemented yet" in r.stderr
 
 
