@@ -1,6 +1,6 @@
 """Policy speed: training samples/s and inference latency, on synthetic batches of the preset's shape.
 
-    python benchmarks/train_speed.py [--preset cpu] [--policies dp,cal_dp] [--steps 20]
+    python benchmarks/train_speed.py [--preset cpu] [--policies dp,cal_dp] [--steps 20] [--set n_obs_images=8]
 
 Targets (policies issue): cpu preset >= 300 training samples/s on 2 cores; DDIM-10 inference
 <= 30 ms at batch 1 on this CPU. Also DDPM-100 latency and peak memory. Writes JSON.
@@ -18,6 +18,7 @@ from pathlib import Path
 import anyview  # noqa: F401
 import numpy as np
 import torch
+import yaml
 
 
 def batch(cfg, b):
@@ -41,6 +42,8 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, help="batch size (default: the preset's)")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--out", default="outputs/bench/train_speed.json")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a policy field of the preset (YAML value), e.g. n_obs_images=8")  # fmt: skip
     args = ap.parse_args(argv)
     from anyview.data.dataset import Normalizer
     from anyview.policies import make_policy
@@ -48,12 +51,16 @@ def main(argv=None):
     from anyview.policies.dp.modeling import make_objective
     from anyview.train import TrainConfig, load_preset
 
-    cfg = TrainConfig.from_dict(load_preset(args.preset))
+    preset = load_preset(args.preset)
+    for item in args.set:
+        key, _, value = item.partition("=")
+        preset.setdefault("policy", {})[key] = yaml.safe_load(value)
+    cfg = TrainConfig.from_dict(preset)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     bs = args.batch or cfg.batch_size
     norm = Normalizer.fit({"state": np.random.rand(100, 9) * 2 - 1, "action": np.random.rand(100, 9) * 2 - 1})
-    res = {"benchmark": "train_speed", "preset": args.preset, "batch": bs, "device": args.device, "cpus": os.cpu_count(),
+    res = {"benchmark": "train_speed", "preset": args.preset, "overrides": args.set, "batch": bs, "device": args.device, "cpus": os.cpu_count(),
            "threads": torch.get_num_threads(), "policies": {}}  # fmt: skip
     for name in args.policies.split(","):
         pol = make_policy(PolicyConfig.from_dict({**cfg.policy.to_dict(), "policy": name}), norm).to(args.device)

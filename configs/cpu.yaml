@@ -16,6 +16,11 @@ policy:
   down_dims: [64, 128, 256]
   diffusion_step_embed_dim: 64
   n_obs: 8
+  # Only the latest 2 of the 8 frames go through the CNN (the state MLP sees all 8), as
+  # diffusion_policy's 2 observation steps: the CNN on all 8 frames alone costs ~220 ms of a
+  # batch-64 step on 2 cores, more than the whole >= 300 samples/s budget (213 ms). The paper
+  # preset keeps all 8 (n_obs_images unset).
+  n_obs_images: 2
   horizon: 8
   num_train_timesteps: 100
   num_inference_steps: 10

@@ -187,3 +187,28 @@ def test_ema_frozen_buffers_round_trip():
     other.copy_to(target)
     assert torch.equal(target[1].weight, ema.averaged_model[1].weight)
     assert torch.equal(target[1].running_mean, ema.averaged_model[1].running_mean)
+
+
+def test_obs_encoder_images_of_the_latest_frames_only():
+    n_obs, b, k = 4, 2, 2
+    obs = ObsEncoder(RgbdEncoder(small_cnn()), StateMLP(9, 64, 64), n_obs, n_images=k)
+    rgb, depth = images(b * n_obs)
+    batch = {
+        "rgb": rgb.view(b, n_obs, 3, 64, 64),
+        "depth": depth.view(b, n_obs, 1, 64, 64),
+        "state": torch.randn(b, n_obs, 9),
+    }
+    cond = obs(batch)
+    assert obs.out_dim == k * 128 + n_obs * 64 and cond.shape == (b, obs.out_dim)
+    with torch.no_grad():
+        last = obs.rgbd_encoder(rgb[7:8], depth[7:8])  # sample 1, frame 3 (the latest)
+        states = obs.state_mlp(batch["state"]).flatten(1)
+    assert torch.allclose(cond[1, 128:256], last[0], atol=1e-5)
+    assert torch.allclose(cond[:, k * 128 :], states, atol=1e-5)  # every state still counts
+    # older frames' images do not matter
+    older = dict(batch, rgb=batch["rgb"].clone())
+    older["rgb"][:, : n_obs - k] = 0
+    with torch.no_grad():
+        assert torch.equal(obs(older), obs(batch))
+    with pytest.raises(ValueError):
+        ObsEncoder(RgbdEncoder(small_cnn()), StateMLP(9, 64, 64), n_obs, n_images=5)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from anyview.data.dataset import Normalizer
-from anyview.errors import UnknownNameError
+from anyview.errors import BadConfigError, UnknownNameError
 from anyview.policies import POLICIES, PolicyConfig, make_policy
 from anyview.policies.cal_dp.modeling import CalibrationDiffusionPolicy
 from anyview.policies.dp.modeling import DiffusionPolicy
@@ -202,3 +202,11 @@ def test_config_round_trip_rebuilds_the_policy(normalizer: Normalizer) -> None:
     rebuilt.load_state_dict(policy.state_dict())
     obs = make_batch()
     assert torch.equal(predict(policy, obs), predict(rebuilt, obs))
+
+
+def test_n_obs_images(normalizer: Normalizer) -> None:
+    policy = build(normalizer, policy="cal_dp", n_obs_images=1)
+    assert policy.obs_encoder.out_dim == 32 + N_OBS * 16
+    assert predict(policy, make_batch()).shape == (B, HORIZON, 9)
+    with pytest.raises(BadConfigError, match="n_obs_images"):
+        build(normalizer, n_obs_images=N_OBS + 1)

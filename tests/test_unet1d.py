@@ -17,7 +17,7 @@ from collections.abc import Iterator
 import pytest
 import torch
 
-from anyview.nn.unet1d import ConditionalUnet1D, Encoded
+from anyview.nn.unet1d import ConditionalUnet1D, Encoded, ShortConv1d
 
 INPUT_DIM, COND_DIM, DOWN = 7, 12, (32, 64, 128)
 
@@ -138,3 +138,51 @@ def test_calibration_twin_round_trip() -> None:
     assert all(p.grad is None for p in model.encoder_modules.parameters())
     assert all(p.grad is not None for p in twin.parameters())
     assert all(p.grad is not None for p in model.final_modules.parameters())
+
+
+@pytest.mark.parametrize("horizon", [8, 5])
+def test_film_cache_equals_the_plain_path(net: ConditionalUnet1D, horizon: int) -> None:
+    sample, timestep, cond = inputs(3, horizon)
+    with torch.no_grad():
+        cache = net.precompute_cond(cond)
+        for t in (timestep, 7):  # one cache serves every denoising step
+            assert torch.allclose(net(sample, t, cond, cache), net(sample, t, cond), atol=1e-5)
+        # A twin decoder's own cache over U's cached encoding.
+        twin = copy.deepcopy(net.decoder_modules)
+        enc = net.encode(sample, timestep, cond, cache)
+        _, cached = twin(enc, return_levels=True, cache=twin.precompute(cond))
+        _, plain = twin(net.encode(sample, timestep, cond), return_levels=True)
+        assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(cached, plain))
+        # A cache is tied to its condition: another one gives another output.
+        assert not torch.allclose(
+            net(sample, timestep, cond, net.precompute_cond(cond + 1.0)), net(sample, timestep, cond)
+        )
+        with pytest.raises(ValueError, match="batch"):
+            net(sample[:1], timestep[:1], cond[:1], cache)
+
+
+def test_film_cache_passes_gradients() -> None:
+    model = small_net()
+    sample, timestep, cond = inputs(2, 8)
+    cond.requires_grad_(True)
+    model(sample, timestep, cond, model.precompute_cond(cond)).square().mean().backward()
+    assert cond.grad is not None and cond.grad.abs().sum() > 0
+    assert all(p.grad is not None for p in model.parameters())
+
+
+@pytest.mark.parametrize("length", [1, 2, 3, 4, 5, 9])
+def test_short_conv_equals_conv1d(length: int) -> None:
+    torch.manual_seed(0)
+    ref = torch.nn.Conv1d(6, 10, 5, padding=2)
+    short = ShortConv1d(6, 10, 5, padding=2)
+    short.load_state_dict(ref.state_dict())
+    x = torch.randn(3, 6, length)
+    with torch.no_grad():
+        assert torch.allclose(short(x), ref(x), atol=1e-5)
+        with torch.no_grad():
+            ref.weight.mul_(2.0)  # the no-grad weight cache must notice in-place updates
+            short.weight.mul_(2.0)
+        assert torch.allclose(short(x), ref(x), atol=1e-5)
+    x.requires_grad_(True)
+    short(x).sum().backward()
+    assert x.grad is not None and short.weight.grad is not None

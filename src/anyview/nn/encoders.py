@@ -227,18 +227,23 @@ class StateMLP(nn.Module):
 
 
 class ObsEncoder(nn.Module):
-    """Batch dict (rgb [B,T,3,H,W], depth [B,T,1,H,W], state [B,T,S]) -> [B, T*(rgbd+state)].
+    """Batch dict (rgb [B,T,3,H,W], depth [B,T,1,H,W], state [B,T,S]) -> [B, n_images*rgbd + T*state].
 
-    All B*T frames go through the CNN in one call: far faster on CPU than a loop over frames.
+    All B*n_images frames go through the CNN in one call: far faster on CPU than a loop over
+    frames. ``n_images`` < T feeds only the latest n_images frames to the CNN (the CNN is most of
+    the training time on CPU); the state MLP always sees all T states.
     """
 
-    def __init__(self, rgbd_encoder: RgbdEncoder, state_mlp: StateMLP, n_obs: int):
+    def __init__(self, rgbd_encoder: RgbdEncoder, state_mlp: StateMLP, n_obs: int, n_images: int | None = None):
         super().__init__()
         self.rgbd_encoder = rgbd_encoder
         self.state_mlp = state_mlp
         self.n_obs = int(n_obs)
+        self.n_images = self.n_obs if n_images is None else int(n_images)
+        if not 1 <= self.n_images <= self.n_obs:
+            raise ValueError(f"n_images must be in 1..{self.n_obs}, got {self.n_images}")
         self.frame_dim: int = int(rgbd_encoder.out_dim + state_mlp.out_dim)
-        self.out_dim: int = self.n_obs * self.frame_dim
+        self.out_dim: int = self.n_images * int(rgbd_encoder.out_dim) + self.n_obs * int(state_mlp.out_dim)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         rgb, depth, state = batch["rgb"], batch["depth"], batch["state"]
@@ -248,6 +253,11 @@ class ObsEncoder(nn.Module):
                 f"expected {self.n_obs} observation frames, got rgb {tuple(rgb.shape)}, "
                 f"depth {tuple(depth.shape)}, state {tuple(state.shape)}"
             )
-        img = self.rgbd_encoder(rgb.flatten(0, 1), depth.flatten(0, 1)).view(b, t, -1)
-        st = self.state_mlp(state.float()).view(b, t, -1)
-        return torch.cat([img, st], dim=-1).flatten(1)
+        if self.n_images == t:
+            img = self.rgbd_encoder(rgb.flatten(0, 1), depth.flatten(0, 1)).view(b, t, -1)
+            st = self.state_mlp(state.float()).view(b, t, -1)
+            return torch.cat([img, st], dim=-1).flatten(1)  # per-frame [image, state], as before
+        k = self.n_images
+        img = self.rgbd_encoder(rgb[:, -k:].flatten(0, 1), depth[:, -k:].flatten(0, 1)).view(b, -1)
+        st = self.state_mlp(state.float()).view(b, -1)
+        return torch.cat([img, st], dim=-1)

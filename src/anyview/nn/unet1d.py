@@ -20,6 +20,13 @@ With ``down_dims = (d0, d1, d2)`` and ``T = 8`` the path is::
 
 Unlike diffusion_policy (two up levels, first skip unused), the decoder has one level per down
 level, since the paper's decoder has three levels whose outputs the twin feeds back.
+
+FiLM cache: every FiLM layer is ``Linear(Mish(cat(step_emb, global_cond)))``, which splits
+exactly into ``Mish(step_emb) @ W_s + Mish(global_cond) @ W_g + b``. The global half is most of
+the work (the condition is ~1,600 wide) and does not change across the denoising steps of one
+sample, so :meth:`ConditionalUnet1D.precompute_cond` computes it once; each step then costs one
+small matmul per UNet part (all FiLM layers of the part at once). Results equal the plain path up
+to float rounding.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 
 @dataclass
@@ -37,7 +45,44 @@ class Encoded:
 
     h: Tensor  # mid-block output, [B, down_dims[-1], T_last]
     skips: list[Tensor]  # one per down level, shallowest first
-    cond: Tensor  # FiLM condition [B, step_embed_dim + global_cond_dim]
+    step: Tensor  # step embedding [B, step_embed_dim]
+    global_cond: Tensor  # [B, global_cond_dim]
+
+    @property
+    def cond(self) -> Tensor:
+        """The plain FiLM condition [B, step_embed_dim + global_cond_dim]."""
+        return torch.cat([self.step, self.global_cond], dim=-1)
+
+
+class FilmCache:
+    """The global-condition half of the FiLM layers of one UNet part, for one global condition.
+
+    Build it with the part's ``precompute`` (``UnetEncoder`` / ``UnetDecoder``); it is only valid
+    for that part's current weights and that ``global_cond``.
+    """
+
+    def __init__(self, blocks: list[ConditionalResidualBlock1D], global_cond: Tensor, step_dim: int) -> None:
+        mish_g = F.mish(global_cond)  # once, not once per layer
+        linears = [block.film[1] for block in blocks]
+        # Column slices of the weights are strided views, which F.linear takes without a copy.
+        self.global_part = torch.cat([F.linear(mish_g, lin.weight[:, step_dim:], lin.bias) for lin in linears], 1)
+        self.step_weight = torch.cat([lin.weight[:, :step_dim] for lin in linears], 0)
+        self.sizes = [lin.out_features for lin in linears]
+        self.batch = global_cond.shape[0]
+
+    def films(self, step: Tensor) -> tuple[Tensor, ...]:
+        """Per-layer FiLM outputs [B, 2 * channels] for step embeddings [B, step_dim]."""
+        if step.shape[0] != self.batch:
+            raise ValueError(f"FiLM cache built for batch {self.batch}, got step embeddings of batch {step.shape[0]}")
+        return (F.linear(F.mish(step), self.step_weight) + self.global_part).split(self.sizes, dim=1)
+
+
+@dataclass
+class UnetCondCache:
+    """:meth:`ConditionalUnet1D.precompute_cond`'s result: one FilmCache per UNet part."""
+
+    encoder: FilmCache
+    decoder: FilmCache
 
 
 class SinusoidalPosEmb(nn.Module):
@@ -54,10 +99,53 @@ class SinusoidalPosEmb(nn.Module):
         return torch.cat([args.sin(), args.cos()], dim=-1)
 
 
+class ShortConv1d(nn.Conv1d):
+    """A 'same'-padded stride-1 Conv1d that is faster on the UNet's short deep levels (CPU).
+
+    Same parameters and state-dict keys as ``nn.Conv1d``. When the sequence is shorter than the
+    kernel, taps farther than ``T - 1`` from the centre only ever see zero padding, so they are
+    dropped (exact), and the rest runs as one unfold + matmul: at T = 2..4 that is 1.2-3x faster
+    on 2 CPU cores than the native kernel, which at batch 1 falls back to a slow path. Longer
+    sequences keep the native kernel, which wins there.
+    """
+
+    _taps_key: tuple | None = None
+    _taps_cache: Tensor | None = None
+
+    def forward(self, x: Tensor) -> Tensor:
+        t, k = x.shape[-1], self.kernel_size[0]
+        if t >= k:
+            return super().forward(x)
+        half = min(k // 2, t - 1)
+        b = x.shape[0]
+        cols = F.pad(x, (half, half)).unfold(2, 2 * half + 1, 1)  # [B, C, T, taps]
+        cols = cols.permute(0, 2, 1, 3).reshape(b * t, -1)
+        out = torch.addmm(self.bias, cols, self._taps(half).t())
+        return out.view(b, t, -1).transpose(1, 2)
+
+    def _taps(self, half: int) -> Tensor:
+        """The weight's central ``2 * half + 1`` taps as [out, in * taps]."""
+        w, k = self.weight, self.kernel_size[0]
+        if half == k // 2:
+            return w.reshape(w.shape[0], -1)  # a view
+        trimmed = w[..., k // 2 - half : k // 2 + half + 1]
+        if torch.is_grad_enabled() and w.requires_grad:
+            return trimmed.reshape(w.shape[0], -1)
+        # Without autograd, keep the trimmed copy: copying the weight on every call costs more
+        # than the matmul at batch 1. The key notices optimiser steps and load_state_dict.
+        key = (half, w.data_ptr(), w._version)
+        if self._taps_key != key or self._taps_cache is None:
+            self._taps_cache = trimmed.reshape(w.shape[0], -1).clone()
+            self._taps_key = key
+        return self._taps_cache
+
+
 class Conv1dBlock(nn.Sequential):
     def __init__(self, in_ch: int, out_ch: int, kernel_size: int, n_groups: int) -> None:
+        if kernel_size % 2 == 0:
+            raise ValueError(f"kernel_size must be odd ('same' padding), got {kernel_size}")
         super().__init__(
-            nn.Conv1d(in_ch, out_ch, kernel_size, padding=kernel_size // 2),
+            ShortConv1d(in_ch, out_ch, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(n_groups, out_ch),
             nn.Mish(),
         )
@@ -75,8 +163,12 @@ class ConditionalResidualBlock1D(nn.Module):
         self.residual = nn.Conv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
 
     def forward(self, x: Tensor, cond: Tensor) -> Tensor:
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
-        out = self.block1(x) * scale + bias
+        return self.forward_film(x, self.film(cond))
+
+    def forward_film(self, x: Tensor, film: Tensor) -> Tensor:
+        """``film``: this layer's FiLM output [B, 2 * out_ch] (from ``self.film`` or a FilmCache)."""
+        scale, bias = film.unsqueeze(-1).chunk(2, dim=1)
+        out = torch.addcmul(bias, self.block1(x), scale)
         return self.block2(out) + self.residual(x)
 
 
@@ -90,8 +182,8 @@ class DownLevel(nn.Module):
         # padding=1 gives ceil(T/2), so odd lengths survive; the up path trims back exactly.
         self.down = nn.Conv1d(out_ch, out_ch, 3, stride=2, padding=1) if downsample else nn.Identity()
 
-    def forward(self, x: Tensor, cond: Tensor) -> tuple[Tensor, Tensor]:
-        skip = self.res2(self.res1(x, cond), cond)
+    def forward(self, x: Tensor, films: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+        skip = self.res2.forward_film(self.res1.forward_film(x, films[0]), films[1])
         return self.down(skip), skip
 
 
@@ -102,8 +194,8 @@ class UpLevel(nn.Module):
         self.res2 = ConditionalResidualBlock1D(out_ch, out_ch, cond_dim, kernel_size, n_groups)
         self.up = nn.ConvTranspose1d(out_ch, out_ch, 4, stride=2, padding=1) if upsample else None
 
-    def forward(self, x: Tensor, skip: Tensor, cond: Tensor, out_len: int) -> Tensor:
-        x = self.res2(self.res1(torch.cat([x, skip], dim=1), cond), cond)
+    def forward(self, x: Tensor, skip: Tensor, films: tuple[Tensor, Tensor], out_len: int) -> Tensor:
+        x = self.res2.forward_film(self.res1.forward_film(torch.cat([x, skip], dim=1), films[0]), films[1])
         if self.up is not None:
             # The transposed conv doubles the length; trimming undoes ceil() from an odd downsample.
             x = self.up(x)[..., :out_len]
@@ -139,20 +231,38 @@ class UnetEncoder(nn.Module):
         self.mid = nn.ModuleList(
             ConditionalResidualBlock1D(mid, mid, cond_dim, kernel_size, n_groups) for _ in range(2)
         )
+        self.step_dim = step_embed_dim
 
-    def forward(self, sample: Tensor, timestep: Tensor | float, global_cond: Tensor) -> Encoded:
+    def blocks(self) -> list[ConditionalResidualBlock1D]:
+        """The FiLM blocks in the order :meth:`forward` uses them."""
+        return [b for level in self.down for b in (level.res1, level.res2)] + list(self.mid)
+
+    def precompute(self, global_cond: Tensor) -> FilmCache:
+        return FilmCache(self.blocks(), global_cond, self.step_dim)
+
+    def forward(
+        self, sample: Tensor, timestep: Tensor | float, global_cond: Tensor, cache: FilmCache | None = None
+    ) -> Encoded:
         batch = sample.shape[0]
         t = torch.as_tensor(timestep, device=sample.device)
         t = t.reshape(-1).expand(batch) if t.numel() == 1 else t.reshape(batch)
-        cond = torch.cat([self.step_embed(t), global_cond], dim=-1)
+        enc = Encoded(h=sample, skips=[], step=self.step_embed(t), global_cond=global_cond)
+        films = _films(self.blocks(), enc, cache)
         x = sample.transpose(1, 2)  # convs want [B, C, T]
-        skips = []
-        for level in self.down:
-            x, skip = level(x, cond)
-            skips.append(skip)
-        for block in self.mid:
-            x = block(x, cond)
-        return Encoded(h=x, skips=skips, cond=cond)
+        for i, level in enumerate(self.down):
+            x, skip = level(x, films[2 * i : 2 * i + 2])
+            enc.skips.append(skip)
+        for i, block in enumerate(self.mid):
+            x = block.forward_film(x, films[2 * len(self.down) + i])
+        enc.h = x
+        return enc
+
+
+def _films(blocks: list[ConditionalResidualBlock1D], enc: Encoded, cache: FilmCache | None) -> tuple[Tensor, ...]:
+    if cache is not None:
+        return cache.films(enc.step)
+    cond = enc.cond
+    return tuple(block.film(cond) for block in blocks)
 
 
 class UnetDecoder(nn.Module):
@@ -169,17 +279,32 @@ class UnetDecoder(nn.Module):
             UpLevel(2 * rev[i], out_dims[i], cond_dim, kernel_size, n_groups, upsample=i < n - 1) for i in range(n)
         )
 
+    def blocks(self) -> list[ConditionalResidualBlock1D]:
+        """The FiLM blocks in the order :meth:`forward` uses them."""
+        return [b for level in self.up for b in (level.res1, level.res2)]
+
+    def precompute(self, global_cond: Tensor) -> FilmCache:
+        # The decoder is built from the total FiLM width only; the step part is what remains.
+        step_dim = self.up[0].res1.film[1].in_features - global_cond.shape[-1]
+        return FilmCache(self.blocks(), global_cond, step_dim)
+
     def forward(
-        self, enc: Encoded, residuals: list[Tensor] | None = None, return_levels: bool = False
+        self,
+        enc: Encoded,
+        residuals: list[Tensor] | None = None,
+        return_levels: bool = False,
+        cache: FilmCache | None = None,
     ) -> Tensor | tuple[Tensor, list[Tensor]]:
+        """``cache``: this decoder's own :meth:`precompute` of ``enc.global_cond`` (a twin has its own)."""
         if residuals is not None and len(residuals) != len(self.up):
             raise ValueError(f"expected {len(self.up)} residuals, got {len(residuals)}")
+        films = _films(self.blocks(), enc, cache)
         skips = enc.skips[::-1]
         x = enc.h
         levels = []
         for i, level in enumerate(self.up):
             out_len = skips[i + 1].shape[-1] if i + 1 < len(skips) else skips[i].shape[-1]
-            x = level(x, skips[i], enc.cond, out_len)
+            x = level(x, skips[i], films[2 * i : 2 * i + 2], out_len)
             if residuals is not None:
                 x = x + residuals[i]
             levels.append(x)
@@ -208,18 +333,32 @@ class ConditionalUnet1D(nn.Module):
             nn.Conv1d(down_dims[0], input_dim, 1),
         )
 
-    def encode(self, sample: Tensor, timestep: Tensor | float, global_cond: Tensor) -> Encoded:
-        return self.encoder_modules(sample, timestep, global_cond)
+    def precompute_cond(self, global_cond: Tensor) -> UnetCondCache:
+        """FiLM caches of encoder and decoder for ``global_cond``: pass the result as ``cache`` to
+        :meth:`encode` / :meth:`decode` / :meth:`forward` for every denoising step of that
+        condition. Build it again after the weights change (e.g. per training step)."""
+        return UnetCondCache(self.encoder_modules.precompute(global_cond), self.decoder_modules.precompute(global_cond))
+
+    def encode(
+        self, sample: Tensor, timestep: Tensor | float, global_cond: Tensor, cache: UnetCondCache | None = None
+    ) -> Encoded:
+        return self.encoder_modules(sample, timestep, global_cond, None if cache is None else cache.encoder)
 
     def decode(
-        self, enc: Encoded, residuals: list[Tensor] | None = None, return_levels: bool = False
+        self,
+        enc: Encoded,
+        residuals: list[Tensor] | None = None,
+        return_levels: bool = False,
+        cache: UnetCondCache | None = None,
     ) -> Tensor | tuple[Tensor, list[Tensor]]:
         """Up path; ``residuals[i]`` is added to level i's output (the twin's level outputs)."""
-        return self.decoder_modules(enc, residuals, return_levels)
+        return self.decoder_modules(enc, residuals, return_levels, None if cache is None else cache.decoder)
 
     def final(self, h: Tensor) -> Tensor:
         """``[B, down_dims[0], T]`` decoder output -> ``[B, T, input_dim]``."""
         return self.final_modules(h).transpose(1, 2)
 
-    def forward(self, sample: Tensor, timestep: Tensor | float, global_cond: Tensor) -> Tensor:
-        return self.final(self.decode(self.encode(sample, timestep, global_cond)))
+    def forward(
+        self, sample: Tensor, timestep: Tensor | float, global_cond: Tensor, cache: UnetCondCache | None = None
+    ) -> Tensor:
+        return self.final(self.decode(self.encode(sample, timestep, global_cond, cache), cache=cache))

@@ -24,6 +24,9 @@ class PolicyConfig:
 
     policy: str = "dp"  # dp | cal_dp | fp | cal_fp
     n_obs: int = 8  # past observations the policy sees (paper: 8)
+    # Of those, how many of the latest frames go through the image encoder (None = all n_obs, as
+    # the paper); the state MLP always sees all n_obs. Fewer images = faster training on CPU.
+    n_obs_images: int | None = None
     horizon: int = 8  # future actions it predicts (paper: 8)
     state_dim: int = 9
     action_dim: int = 9

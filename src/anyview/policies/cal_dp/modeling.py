@@ -19,6 +19,7 @@ from torch.nn import functional as F
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
+from anyview.nn.unet1d import FilmCache, UnetCondCache
 from anyview.policies.base import PolicyConfig
 from anyview.policies.dp.modeling import DiffusionPolicy
 from anyview.policies.objectives import randn
@@ -100,10 +101,17 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         padded = F.pad(calib, (0, self.config.action_dim - calib.shape[-1]))
         return padded[:, None, :].expand(-1, self.config.horizon, -1)
 
-    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: Tensor | None) -> Tensor:
+    def _film_cache(self, cond: Tensor) -> tuple[UnetCondCache, FilmCache]:
+        # U's cache serves both encoder passes; the twin decoder has its own FiLM weights.
+        return self.unet.precompute_cond(cond), self.cal_decoder.precompute(cond)
+
+    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: Tensor | None, cache: object) -> Tensor:
         assert context is not None
-        enc = self.unet.encode(x_t, t, cond)
-        _, levels = self.cal_decoder(self.unet.encode(context, t, cond), return_levels=True)
+        unet_cache, cal_cache = cache  # type: ignore[misc]
+        enc = self.unet.encode(x_t, t, cond, unet_cache)
+        _, levels = self.cal_decoder(
+            self.unet.encode(context, t, cond, unet_cache), return_levels=True, cache=cal_cache
+        )
         if self.cal_gates is not None:
             levels = [gate(level) for gate, level in zip(self.cal_gates, levels)]
-        return self.unet.final(self.unet.decode(enc, residuals=levels))
+        return self.unet.final(self.unet.decode(enc, residuals=levels, cache=unet_cache))

@@ -39,7 +39,10 @@ def make_obs_encoder(config: PolicyConfig) -> ObsEncoder:
     backbone = ENCODERS[config.encoder](4, config.encoder_dim)
     crop = CropAugment(config.crop) if config.crop else None
     state_mlp = StateMLP(config.state_dim, config.state_embed_dim, config.state_embed_dim)
-    return ObsEncoder(RgbdEncoder(backbone, crop), state_mlp, config.n_obs)
+    n_images = config.n_obs if config.n_obs_images is None else config.n_obs_images
+    if not 1 <= n_images <= config.n_obs:
+        raise BadConfigError(f"n_obs_images must be in 1..n_obs={config.n_obs}, got {config.n_obs_images}")
+    return ObsEncoder(RgbdEncoder(backbone, crop), state_mlp, config.n_obs, n_images)
 
 
 class DiffusionPolicy(Policy):
@@ -64,8 +67,12 @@ class DiffusionPolicy(Policy):
         """Per-batch input besides the observations (the calibration sequence in Cal. DP)."""
         return None
 
-    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: Tensor | None) -> Tensor:
-        return self.unet(x_t, t, cond)
+    def _film_cache(self, cond: Tensor) -> object:
+        """The global-condition half of every FiLM layer, computed once per batch (see unet1d)."""
+        return self.unet.precompute_cond(cond)
+
+    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: Tensor | None, cache: object) -> Tensor:
+        return self.unet(x_t, t, cond, cache)
 
     # --- the Policy contract ------------------------------------------------------------------
 
@@ -73,7 +80,10 @@ class DiffusionPolicy(Policy):
         """``generator`` (optional) fixes noise and timesteps, e.g. to overfit one batch in tests."""
         cond = self.obs_encoder(batch)
         context = self._context(batch, generator, training=True)
-        return self.objective.loss(lambda x, t: self._net(x, t, cond, context), batch["action"].float(), generator)
+        cache = self._film_cache(cond)
+        return self.objective.loss(
+            lambda x, t: self._net(x, t, cond, context, cache), batch["action"].float(), generator
+        )
 
     @torch.no_grad()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
@@ -83,8 +93,10 @@ class DiffusionPolicy(Policy):
         obs = dict(obs, state=self.normalizer.normalize("state", obs["state"].float()))
         cond = self.obs_encoder(obs)
         context = self._context(obs, generator, training=False)
+        # The condition is fixed across the denoising steps: project it through FiLM only once.
+        cache = self._film_cache(cond)
         shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
-        x = self.objective.sample(lambda x, t: self._net(x, t, cond, context), shape, generator, cond.device)
+        x = self.objective.sample(lambda x, t: self._net(x, t, cond, context, cache), shape, generator, cond.device)
         return self.normalizer.unnormalize("action", x)
 
     def trainable_parameters(self) -> list[nn.Parameter]:
