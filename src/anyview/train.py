@@ -9,11 +9,21 @@ is a pure function of the seed and the epoch).
 The Calibration policies train in two stages (paper §4.3): stage 1 fits the plain policy
 (``RUN/stage1``), stage 2 copies it into the calibration network, freezes what the paper
 freezes and trains the rest (``RUN/stage2``). ``--init`` starts from a trained stage 1.
+
+Under ``torchrun --nproc_per_node N`` (WORLD_SIZE > 1) the policy trains data-parallel
+(DistributedDataParallel; gloo on CPU, nccl with one GPU per rank). ``batch_size`` stays the
+global batch: every rank walks the same batch order and takes its own contiguous slice of each
+batch, so N processes step through exactly the batches one process would. Only rank 0 writes
+files. The per-rank randomness (diffusion noise and timesteps, crop windows) is a stream of
+its own per rank, fixed by (seed, rank): a run on N processes is reproducible, but its losses
+are not bit-identical to the single-process run's. With the same noise the averaged gradient
+equals the single-process gradient of the global batch (tests/test_ddp.py).
 """
 
 from __future__ import annotations
 
 import csv
+import inspect
 import json
 import math
 import os
@@ -24,8 +34,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
+from torch import nn
 from tqdm import tqdm
 
+from anyview import distributed as D
 from anyview.data.dataset import FreeViewDataset, Normalizer, split_episodes
 from anyview.errors import AnyviewError, BadConfigError
 from anyview.policies.base import PolicyConfig
@@ -128,14 +140,30 @@ def load_checkpoint(path: str | Path) -> dict:
         raise TrainingError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
 
 
-def _rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+def _rng_state(device: torch.device | None = None) -> dict:
+    s = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    if device is not None and device.type == "cuda":  # noise drawn on a GPU comes from its own RNG
+        s["cuda"] = torch.cuda.get_rng_state(device)
+    return s
 
 
-def _set_rng_state(s: dict) -> None:
+def _set_rng_state(s: dict, device: torch.device | None = None) -> None:
     torch.set_rng_state(s["torch"])
     np.random.set_state(s["numpy"])
     random.setstate(s["python"])
+    if "cuda" in s and device is not None and device.type == "cuda":
+        torch.cuda.set_rng_state(s["cuda"], device)
+
+
+def _seed_rank(rank: int) -> None:
+    """Give each rank its own random stream. The base is drawn from the rank's current stream,
+    which at the start of a run is the same on every rank (same seed, same model construction),
+    so every stream is fixed by (seed, rank)."""
+    base = int(torch.randint(0, 2**31 - 1, (1,)))
+    s = base + 1_000_003 * (rank + 1)
+    torch.manual_seed(s)
+    np.random.seed(s % 2**32)
+    random.seed(s)
 
 
 # ---------------------------------------------------------------- the loop
@@ -150,13 +178,65 @@ def _lr_lambda(warmup: int, total: int):
     return f
 
 
-def _batches(ds, batch_size: int, seed: int, epoch: int):
-    """The epoch's batches, a pure function of (seed, epoch): resuming mid-epoch replays it."""
+def local_batch_size(batch_size: int, world: int) -> int:
+    """Each rank's share of the global batch."""
+    if batch_size % world:
+        raise BadConfigError(f"batch_size {batch_size} does not divide over {world} processes; use a multiple of {world}")
+    return batch_size // world
+
+
+def _batches(ds, batch_size: int, seed: int, epoch: int, rank: int = 0, world: int = 1, start: int = 0):
+    """The epoch's batches from the ``start``-th on, a pure function of (seed, epoch): resuming
+    mid-epoch replays it. With ``world`` ranks each yields only its contiguous slice of every
+    global batch of ``batch_size``, so the slices of all ranks put together are the batch."""
     g = torch.Generator().manual_seed(seed * 100003 + epoch)
     order = torch.randperm(len(ds), generator=g).tolist()
-    for i in range(0, len(order) - batch_size + 1, batch_size):
-        items = [ds[j] for j in order[i : i + batch_size]]
+    local = local_batch_size(batch_size, world)
+    for i in range(start * batch_size, len(order) - batch_size + 1, batch_size):
+        items = [ds[j] for j in order[i + rank * local : i + (rank + 1) * local]]
         yield {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+class _LossModule(nn.Module):
+    """DDP synchronises through ``forward``; the policies train through ``compute_loss``."""
+
+    def __init__(self, policy: nn.Module) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        if generator is None:  # compute_loss(batch) is the whole contract; generator is DP's extra
+            return self.policy.compute_loss(batch)
+        return self.policy.compute_loss(batch, generator=generator)
+
+
+def _loss_module(policy: nn.Module, device: torch.device) -> nn.Module:
+    module = _LossModule(policy)
+    if not D.is_distributed():
+        return module
+    from torch.nn.parallel import DistributedDataParallel as DDP
+
+    # DDP syncs only parameters that require grad, so stage 2's frozen ones are left out. Every
+    # trainable parameter of every policy and cal_mode reaches the loss (checked), so no
+    # find_unused_parameters pass. The buffers are constants (pixel scales): synced once at
+    # construction, not before every forward (newer torch renamed the switch).
+    sig = inspect.signature(DDP.__init__).parameters
+    no_sync = {"forward_sync_buffers": False} if "forward_sync_buffers" in sig else {"broadcast_buffers": False}
+    return DDP(
+        module,
+        device_ids=[device.index] if device.type == "cuda" else None,
+        find_unused_parameters=False,
+        **no_sync,
+    )
+
+
+def _tensorboard(path: Path):
+    """A SummaryWriter, or None where tensorboard is not installed: it is optional."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except Exception:  # noqa: BLE001 (missing, or an install whose protobuf does not fit)
+        return None
+    return SummaryWriter(log_dir=str(path))
 
 
 def train_stage(
@@ -171,12 +251,19 @@ def train_stage(
     desc: str = "train",
     on_step=None,
     data_meta: dict | None = None,
+    tb_dir: Path | None = None,
 ) -> dict:
     """Train ``policy`` (its ``params`` only) for ``epochs`` on ``ds``; resumes from ``run``.
     ``on_step(step)`` is called after every optimiser step (hooks, tests). ``data_meta``
-    (task, store seeds, ...) is kept in every checkpoint so the evaluator can check its seeds."""
+    (task, store seeds, ...) is kept in every checkpoint so the evaluator can check its seeds.
+    TensorBoard scalars go to ``tb_dir`` (default ``run/tb``) where tensorboard is installed.
+    In a torchrun group every rank calls this; rank 0 alone writes."""
     from anyview.nn.ema import EMA
 
+    rank, world, main = D.rank(), D.world_size(), D.is_main()
+    local_batch_size(cfg.batch_size, world)
+    dev = D.device()
+    policy.to(dev)
     params = [p for p in (params if params is not None else policy.parameters()) if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
     steps_per_epoch = len(ds) // cfg.batch_size
@@ -184,10 +271,12 @@ def train_stage(
         raise BadConfigError(f"batch size {cfg.batch_size} is larger than the dataset ({len(ds)} samples)")
     total = epochs * steps_per_epoch if cfg.max_steps is None else min(cfg.max_steps, epochs * steps_per_epoch)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg.warmup_steps, total))
-    ema = EMA(policy) if cfg.ema else None
+    model = _loss_module(policy, dev)  # under DDP its construction copies rank 0's weights to all
+    ema = EMA(policy) if cfg.ema and main else None  # only rank 0 saves it, so only rank 0 keeps it
     step = 0
     ckdir = run / "checkpoints"
     last = ckdir / "last.pt"
+    D.barrier()  # every rank decides on resuming from the same files, whatever rank 0 just wrote
     if resume and last.exists():
         ck = load_checkpoint(last)
         policy.load_state_dict(ck["model"])
@@ -195,68 +284,97 @@ def train_stage(
         sched.load_state_dict(ck["scheduler"])
         if ema is not None and ck.get("ema") is not None:
             ema.load_state_dict(ck["ema"])
-        _set_rng_state(ck["rng"])
+        ranks = ck.get("rng_ranks")
+        if world > 1 and ranks is not None and len(ranks) == world:
+            _set_rng_state(ranks[rank], dev)
+        else:
+            _set_rng_state(ck["rng"], dev)
+            if world > 1:  # written by another number of processes: fresh per-rank streams
+                _seed_rank(rank)
         step = ck["step"]
-    run.mkdir(parents=True, exist_ok=True)
+    elif world > 1:
+        _seed_rank(rank)
+    if main:
+        run.mkdir(parents=True, exist_ok=True)
 
-    def state() -> dict:
-        return {
+    def state(rngs: list[dict]) -> dict:
+        s = {
             "model": policy.state_dict(),
             "ema": ema.state_dict() if ema is not None else None,
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(),
-            "rng": _rng_state(),
+            "rng": rngs[0],
             "step": step,
+            "world_size": world,
             "config": cfg.to_dict(),
             "policy_config": policy.config.to_dict(),
             "normalizer": policy.normalizer.to_json(),
             "data": data_meta or {},
         }
+        if world > 1:
+            s["rng_ranks"] = rngs  # each rank's stream, so that a resumed run repeats them all
+        return s
 
-    log = (run / "metrics.jsonl").open("a")
+    def checkpoint(path: Path) -> None:
+        rngs = D.all_gather_object(_rng_state(dev))  # a collective: every rank, at the same steps
+        if main:
+            save_checkpoint(path, state(rngs))
+
+    log = (run / "metrics.jsonl").open("a") if main else None
+    tb = _tensorboard(tb_dir if tb_dir is not None else run / "tb") if main else None
     policy.train()
-    bar = tqdm(total=total, initial=step, desc=desc, unit="step", disable=not progress)
+    bar = tqdm(total=total, initial=step, desc=desc, unit="step", disable=not (progress and main))
     losses: list[float] = []
-    while step < total:
-        epoch, skip = divmod(step, steps_per_epoch)
-        for batch in _batches(ds, cfg.batch_size, cfg.seed, epoch):
-            if skip:
-                skip -= 1
-                continue
-            loss = policy.compute_loss(batch)
-            if not torch.isfinite(loss):
-                log.close()
-                bar.close()
-                raise TrainingError(
-                    f"loss became {loss.item()} at step {step + 1}; stopped. The last good checkpoint is {last}"
-                    + ("" if last.exists() else " (none written yet)")
-                )
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            if ema is not None:
-                ema.update(policy)
-            step += 1
-            losses.append(loss.item())
-            bar.update(1)
-            if step % cfg.log_every == 0 or step == total:
-                rec = {"step": step, "epoch": epoch, "loss": float(np.mean(losses)), "lr": sched.get_last_lr()[0]}
-                log.write(json.dumps(rec) + "\n")
-                log.flush()
-                bar.set_postfix(loss=f"{rec['loss']:.4f}")
-                losses = []
-                save_checkpoint(last, state())
-            if step % cfg.checkpoint_every == 0:
-                save_checkpoint(ckdir / f"step_{step}.pt", state())
-            if on_step is not None:
-                on_step(step)
-            if step >= total:
-                break
-    bar.close()
-    log.close()
-    save_checkpoint(last, state())
-    write_curves(run)
+    try:
+        while step < total:
+            epoch, skip = divmod(step, steps_per_epoch)
+            for batch in _batches(ds, cfg.batch_size, cfg.seed, epoch, rank, world, start=skip):
+                if dev.type != "cpu":
+                    batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+                loss = model(batch)
+                # The mean over ranks, before backward: a NaN on any rank stops every rank here.
+                mean = D.all_reduce_mean(loss.detach())
+                if not torch.isfinite(mean):
+                    raise TrainingError(
+                        f"loss became {mean.item()} at step {step + 1}; stopped. The last good checkpoint is {last}"
+                        + ("" if last.exists() else " (none written yet)")
+                    )
+                opt.zero_grad(set_to_none=True)
+                loss.backward()  # under DDP: the gradient averaged over ranks
+                opt.step()
+                sched.step()
+                if ema is not None:
+                    ema.update(policy)
+                step += 1
+                losses.append(mean.item())
+                bar.update(1)
+                if step % cfg.log_every == 0 or step == total:
+                    rec = {"step": step, "epoch": epoch, "loss": float(np.mean(losses)), "lr": sched.get_last_lr()[0]}
+                    if log is not None:
+                        log.write(json.dumps(rec) + "\n")
+                        log.flush()
+                    if tb is not None:
+                        tb.add_scalar("train/loss", rec["loss"], step)
+                        tb.add_scalar("train/lr", rec["lr"], step)
+                    bar.set_postfix(loss=f"{rec['loss']:.4f}")
+                    losses = []
+                    checkpoint(last)
+                if step % cfg.checkpoint_every == 0:
+                    checkpoint(ckdir / f"step_{step}.pt")
+                if on_step is not None:
+                    on_step(step)
+                if step >= total:
+                    break
+    finally:
+        bar.close()
+        if log is not None:
+            log.close()
+        if tb is not None:
+            tb.close()
+    checkpoint(last)
+    if main:
+        write_curves(run)
+    D.barrier()  # what rank 0 wrote is there before any rank returns (a next stage, a caller's load)
     return {"steps": step, "checkpoint": str(last)}
 
 
@@ -322,15 +440,32 @@ def train(
     init: str | Path | None = None,
     progress: bool = True,
 ) -> dict:
-    """Train ``policy_name`` on ``dataset`` into the run folder ``out`` (resuming what is there)."""
-    from anyview.policies import POLICIES, make_policy
+    """Train ``policy_name`` on ``dataset`` into the run folder ``out`` (resuming what is there).
+    Under torchrun (WORLD_SIZE > 1) every process calls this and they train as one."""
+    created = D.init_from_env()
+    try:
+        return _train(policy_name, dataset, out, cfg, init, progress)
+    finally:
+        if created:
+            D.cleanup()
+
+
+def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainConfig, init, progress: bool) -> dict:
     from anyview.errors import UnknownNameError
+    from anyview.policies import POLICIES, make_policy
 
     if policy_name not in POLICIES:
         raise UnknownNameError("policy", policy_name, POLICIES)
+    world, main = D.world_size(), D.is_main()
+    local_batch_size(cfg.batch_size, world)
+    # The ranks share the machine's cores: N processes of ``threads`` threads each would
+    # oversubscribe them. Without ``threads``, torchrun's OMP_NUM_THREADS (1) applies, or else
+    # an even share of the cores.
     if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
+        torch.set_num_threads(max(1, cfg.threads // world))
+    elif world > 1 and "OMP_NUM_THREADS" not in os.environ:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // world))
+    torch.manual_seed(cfg.seed)  # the same on every rank: the model is built identically everywhere
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
     out = Path(out)
@@ -342,12 +477,13 @@ def train(
     if init_ck is not None and init_ck["policy_config"]["policy"] != base_name:
         raise TrainingError(f"--init {init} is a {init_ck['policy_config']['policy']} checkpoint; {policy_name} needs a trained {base_name}")
     ds, train_eps, val_eps = _datasets(dataset, cfg)
-    out.mkdir(parents=True, exist_ok=True)
     normalizer: Normalizer = ds.normalizer
-    normalizer.save(out / "stats.json")
     meta = {"dataset": str(dataset), "task": ds.task, "train_episodes": train_eps, "val_episodes": val_eps}
     data_meta = _data_meta(dataset)
-    (out / "config.yaml").write_text(yaml.safe_dump({"policy_name": policy_name, **meta, **cfg.to_dict()}, sort_keys=False))
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
+        normalizer.save(out / "stats.json")
+        (out / "config.yaml").write_text(yaml.safe_dump({"policy_name": policy_name, **meta, **cfg.to_dict()}, sort_keys=False))
 
     cal = policy_name in ("cal_dp", "cal_fp")
     pcfg = PolicyConfig.from_dict({**cfg.policy.to_dict(), "policy": policy_name})
@@ -360,14 +496,16 @@ def train(
 
     if init is None:
         base = make_policy(PolicyConfig.from_dict({**pcfg.to_dict(), "policy": base_name}), normalizer)
-        train_stage(base, ds, cfg, out / "stage1", cfg.epochs, progress=progress, desc=f"stage 1 ({base_name})", data_meta=data_meta)
+        train_stage(base, ds, cfg, out / "stage1", cfg.epochs, progress=progress, desc=f"stage 1 ({base_name})",
+                    data_meta=data_meta, tb_dir=out / "tb" / "stage1")  # fmt: skip
         stage1 = base.state_dict()
     else:
         stage1 = init_ck["model"]
     policy = make_policy(pcfg, normalizer)
     policy.load_stage1(stage1)
     policy.start_stage2()
-    r = train_stage(policy, ds, cfg, out / "stage2", cfg.stage2_epochs, params=policy.trainable_parameters(), progress=progress, desc=f"stage 2 ({policy_name})", data_meta=data_meta)
+    r = train_stage(policy, ds, cfg, out / "stage2", cfg.stage2_epochs, params=policy.trainable_parameters(), progress=progress,
+                    desc=f"stage 2 ({policy_name})", data_meta=data_meta, tb_dir=out / "tb" / "stage2")  # fmt: skip
     return {"run": str(out), **r}
 
 
