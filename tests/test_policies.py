@@ -11,7 +11,7 @@ import torch
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
-from anyview.policies import POLICIES, PolicyConfig, make_policy
+from anyview.policies import DIFFUSION_POLICIES, PolicyConfig, make_policy
 from anyview.policies.cal_dp.modeling import CalibrationDiffusionPolicy
 from anyview.policies.dp.modeling import DiffusionPolicy
 
@@ -86,7 +86,7 @@ def train_steps(policy, batch, n: int, lr: float = 1e-3) -> list[float]:
     return losses
 
 
-@pytest.mark.parametrize("name", POLICIES)
+@pytest.mark.parametrize("name", (*DIFFUSION_POLICIES, "dp3"))  # bct, act: deterministic at test time
 @pytest.mark.parametrize("sampler", ["ddim", "ddpm"])
 def test_predict_shape_and_determinism(normalizer: Normalizer, name: str, sampler: str) -> None:
     policy = build(normalizer, policy=name, sampler=sampler, num_train_timesteps=10)

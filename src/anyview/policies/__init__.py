@@ -4,11 +4,18 @@ from __future__ import annotations
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import UnknownNameError
+from anyview.policies.act.modeling import ACTPolicy
 from anyview.policies.base import Policy, PolicyConfig
+from anyview.policies.bct.modeling import BCTransformerPolicy
 from anyview.policies.cal_dp.modeling import CalibrationDiffusionPolicy
 from anyview.policies.dp.modeling import DiffusionPolicy
+from anyview.policies.dp3.modeling import DP3Policy
 
-POLICIES = ("dp", "cal_dp", "fp", "cal_fp")
+# The diffusion / flow family (DP's network, with or without the calibration twin) and the
+# SPEC §7 baselines. BC-T and ACT predict deterministically (their generator is unused).
+DIFFUSION_POLICIES = ("dp", "cal_dp", "fp", "cal_fp")
+BASELINES = {"bct": BCTransformerPolicy, "act": ACTPolicy, "dp3": DP3Policy}
+POLICIES = (*DIFFUSION_POLICIES, *BASELINES)
 
 
 def make_policy(config: PolicyConfig, normalizer: Normalizer | None) -> Policy:
@@ -16,7 +23,21 @@ def make_policy(config: PolicyConfig, normalizer: Normalizer | None) -> Policy:
         return DiffusionPolicy(config, normalizer)
     if config.policy in ("cal_dp", "cal_fp"):
         return CalibrationDiffusionPolicy(config, normalizer)
+    if config.policy in BASELINES:
+        return BASELINES[config.policy](config, normalizer)
     raise UnknownNameError("policy", config.policy, POLICIES)
 
 
-__all__ = ["POLICIES", "CalibrationDiffusionPolicy", "DiffusionPolicy", "Policy", "PolicyConfig", "make_policy"]
+__all__ = [
+    "BASELINES",
+    "DIFFUSION_POLICIES",
+    "POLICIES",
+    "ACTPolicy",
+    "BCTransformerPolicy",
+    "CalibrationDiffusionPolicy",
+    "DP3Policy",
+    "DiffusionPolicy",
+    "Policy",
+    "PolicyConfig",
+    "make_policy",
+]

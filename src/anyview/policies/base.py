@@ -22,7 +22,7 @@ from anyview.data.dataset import Normalizer
 class PolicyConfig:
     """Fields shared by the diffusion/flow policies; presets in configs/*.yaml set them."""
 
-    policy: str = "dp"  # dp | cal_dp | fp | cal_fp
+    policy: str = "dp"  # dp | cal_dp | fp | cal_fp | bct | act | dp3
     n_obs: int = 8  # past observations the policy sees (paper: 8)
     # Of those, how many of the latest frames go through the image encoder (None = all n_obs, as
     # the paper); the state MLP always sees all n_obs. Fewer images = faster training on CPU.
@@ -47,6 +47,31 @@ class PolicyConfig:
     cal_mode: str = "standard"  # standard | from_scratch | no_freeze | random_input (paper Table 3)
     cal_fusion: str = "zero_gate"  # zero_gate (ControlNet zero conv) | add (the paper's plain addition)
     calib_noise: float = 0.0  # std of Gaussian noise added to the calibration in training
+    # BC-T (robomimic BC-Transformer). Defaults are cpu-sized; robomimic's / paper size: width 512,
+    # 6 layers, 8 heads (a smaller 256 / 4 / 4 also fits a GPU well).
+    bct_width: int = 128  # transformer token width
+    bct_layers: int = 2
+    bct_heads: int = 4
+    bct_dropout: float = 0.1
+    bct_gmm_modes: int = 5  # Gaussian-mixture components of the action head (robomimic: 5)
+    bct_min_std: float = 1e-4  # floor of each component's std (robomimic: 1e-4)
+    # ACT (Zhao et al. 2023). Paper size: width 512, 8 heads, 4 encoder / 7 decoder layers,
+    # feed-forward 3200, CVAE encoder 4 layers, latent 32, KL weight 10, dropout 0.1.
+    act_width: int = 128
+    act_heads: int = 4
+    act_enc_layers: int = 2
+    act_dec_layers: int = 2
+    act_cvae_layers: int = 2  # layers of the CVAE's (training-only) action encoder
+    act_ff_dim: int = 512
+    act_dropout: float = 0.1
+    act_latent_dim: int = 32
+    act_kl_weight: float = 10.0
+    # DP3 (Ze et al. 2024). Workspace crop in the robot base frame (metres; the table top is
+    # z = -0.112): a generous box around the table, so no background segmentation is needed.
+    dp3_crop_lo: list[float] = field(default_factory=lambda: [0.2, -0.4, -0.12])
+    dp3_crop_hi: list[float] = field(default_factory=lambda: [0.9, 0.4, 0.5])
+    dp3_n_points: int = 512  # farthest-point samples per frame (DP3: 512 or 1024)
+    dp3_point_dim: int = 64  # point-cloud feature per frame (DP3: 64)
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:

@@ -1,0 +1,12 @@
+"""BC-T configuration: the shared :class:`PolicyConfig` (its ``bct_*`` fields) with the name set."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from anyview.policies.base import PolicyConfig
+
+
+@dataclass
+class BCTransformerConfig(PolicyConfig):
+    policy: str = "bct"
