@@ -17,10 +17,12 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The main job at laptop scale (about 15 min on 2 cores): viewpoints gallery, then generate ->
+# train Cal. DP -> evaluate -> outputs/demo/report.md. Rerunning resumes what is done.
 demo: $(STAMP)
-	$(BIN)/anyview tasks
 	$(BIN)/anyview gallery --task all --image-size 96 --out outputs/demo/viewpoints.png
-	@echo "open outputs/demo/viewpoints.png: each task from 4 random free-view cameras, base-frame axes drawn through each calibration"
+	@echo "wrote outputs/demo/viewpoints.png: each task from 4 random free-view cameras, base-frame axes drawn through each calibration"
+	$(BIN)/anyview demo --out outputs/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"

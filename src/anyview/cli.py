@@ -164,6 +164,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_demo(args: argparse.Namespace) -> int:
+    from anyview.demo import run_demo
+
+    run_demo(args.out, task=args.task, episodes=args.episodes, epochs=args.epochs, stage2_epochs=args.stage2_epochs,
+             eval_episodes=args.eval_episodes, videos=args.videos, workers=args.workers)  # fmt: skip
+    return 0
+
+
 def _not_implemented(name: str):
     def run(args: argparse.Namespace) -> int:
         print(f"anyview {name}: not implemented yet", file=sys.stderr)
@@ -241,12 +249,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser(
         "train",
-        help="train a policy (dp, cal_dp, fp, cal_fp) on a dataset",
+        help="train a policy (dp, cal_dp, fp, cal_fp, bct, act, dp3) on a dataset",
         description="Train a policy on a free-view store into a run folder (checkpoints, metrics, loss curve). "
         "cal_dp / cal_fp train in two stages (the plain policy, then the calibration network) unless --init "
         "gives a trained stage 1. Rerunning the same command resumes from the last checkpoint.",
     )
-    s.add_argument("--policy", required=True, help="dp | cal_dp | fp | cal_fp")
+    s.add_argument("--policy", required=True, help="dp | cal_dp | fp | cal_fp | bct | act | dp3")
     s.add_argument("--dataset", required=True, help="a .zarr store from `anyview generate`")
     s.add_argument("--out", required=True, help="run folder (created; resumed if it holds checkpoints)")
     s.add_argument("--preset", default="cpu", help="configs/<preset>.yaml: cpu (default) or paper")
@@ -285,6 +293,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--image-size", type=int, help="expert/random only: image size (policies use their own)")
     s.add_argument("--no-ema", action="store_true", help="use the raw weights instead of the EMA weights")
     s.set_defaults(func=cmd_eval)
+
+    s = sub.add_parser(
+        "demo",
+        help="the main job at laptop scale: generate, train Cal. DP, evaluate, report",
+        description="Generate a small expert store, train the Calibration Diffusion Policy (cpu preset, both stages), "
+        "evaluate it closed-loop from unseen viewpoints and write OUT/report.md. Rerunning resumes what is done.",
+    )
+    s.add_argument("--out", default="outputs/demo", help="output folder (default: outputs/demo)")
+    s.add_argument("--task", default="pick_cube", help="task (default: pick_cube)")
+    s.add_argument("--episodes", type=int, default=60, help="expert episodes to generate (default: 60)")
+    s.add_argument("--epochs", type=int, default=60, help="stage-1 epochs (default: 60)")
+    s.add_argument("--stage2-epochs", type=int, default=20, help="stage-2 epochs (default: 20)")
+    s.add_argument("--eval-episodes", type=int, default=20, help="evaluation episodes (default: 20)")
+    s.add_argument("--videos", type=int, default=4, help="videos of the first K evaluation episodes (default: 4)")
+    s.add_argument("--workers", type=int, default=2, help="simulation processes (default: 2)")
+    s.set_defaults(func=cmd_demo)
 
     for name, help_text in NOT_YET.items():
         s = sub.add_parser(name, help=f"{help_text} (not implemented yet)", description=f"{help_text} (not implemented yet)")
