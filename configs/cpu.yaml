@@ -1,9 +1,11 @@
 # Laptop-CPU preset: 64x64 RGB-D, a small CNN, sized so both stages of Cal. DP on 100
-# pick_cube episodes finish in about an hour on 2 cores (see docs/benchmarks.md).
+# pick_cube episodes (~2,050 training windows: 32 steps per epoch) finish within an hour on
+# 2 cores: 6,400 + 1,920 steps, ~22 min at the benchmarked 390 / 520 samples/s, ~50 min on a
+# busy VM (2.4 steps/s measured; see docs/benchmarks.md).
 batch_size: 64
 lr: 5.0e-4
-epochs: 20          # stage 1
-stage2_epochs: 6    # stage 2 (calibration policies)
+epochs: 200         # stage 1
+stage2_epochs: 60   # stage 2 (calibration policies)
 warmup_steps: 50
 checkpoint_every: 500
 log_every: 20
