@@ -21,6 +21,16 @@ import torch
 import yaml
 
 
+def _calib():
+    from anyview import geometry as geo
+
+    base_from_cam = geo.look_at((1.6, 0.0, 0.6), (0.56, 0.0, -0.1))
+    return geo.pose_to_calib(geo.pose_inv(base_from_cam)).tolist()
+
+
+CALIB = _calib()
+
+
 def batch(cfg, b):
     p = cfg.policy
     s = p.image_size
@@ -29,7 +39,8 @@ def batch(cfg, b):
         "depth": torch.rand(b, p.n_obs, 1, s, s) * 2,
         "state": torch.rand(b, p.n_obs, 9) * 2 - 1,
         "action": torch.rand(b, p.horizon, 9) * 2 - 1,
-        "calib": torch.rand(b, 7),
+        # a real camera in front of the robot looking at the table, so DP3's crop keeps points
+        "calib": torch.tensor(CALIB, dtype=torch.float32).expand(b, 7).clone(),
         "intrinsics": torch.rand(b, 4),
     }
 
@@ -46,7 +57,7 @@ def main(argv=None):
                     help="override a policy field of the preset (YAML value), e.g. n_obs_images=8")  # fmt: skip
     args = ap.parse_args(argv)
     from anyview.data.dataset import Normalizer
-    from anyview.policies import make_policy
+    from anyview.policies import DIFFUSION_POLICIES, make_policy
     from anyview.policies.base import PolicyConfig
     from anyview.policies.dp.modeling import make_objective
     from anyview.train import TrainConfig, load_preset
@@ -87,7 +98,16 @@ def main(argv=None):
         obs = {k: v.to(args.device) for k, v in obs.items()}
         obs["state"] = torch.as_tensor(norm.unnormalize("state", obs["state"].cpu().numpy())).to(args.device)
         lat = {}
-        for sampler, steps in (("ddim", cfg.policy.num_inference_steps), ("ddpm", cfg.policy.num_train_timesteps)):
+        if name not in DIFFUSION_POLICIES:  # bct, act: one forward pass; dp3: its own DDIM-10 (sample prediction)
+            with torch.no_grad():
+                pol.predict_action(obs)
+                ts = []
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    pol.predict_action(obs)
+                    ts.append(time.perf_counter() - t0)
+            lat["predict_ms_batch1"] = 1000 * float(np.median(ts))
+        for sampler, steps in (("ddim", cfg.policy.num_inference_steps), ("ddpm", cfg.policy.num_train_timesteps)) if name in DIFFUSION_POLICIES else ():
             pol.config.sampler = sampler
             pol.objective = make_objective(pol.config)  # the sampler is fixed when the objective is built
             with torch.no_grad():

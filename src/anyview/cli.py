@@ -88,7 +88,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
             print(f"skip {out}: exists (use --resume to continue it)")
             continue
         r = generate(task, episodes, out, image_size=args.image_size, workers=args.workers, seed=args.seed,
-                     view_space=args.view_space, resume=args.resume or (args.all_tasks and out.exists()), shard=shard)  # fmt: skip
+                     view_space=args.view_space, resume=args.resume or (args.all_tasks and out.exists()), shard=shard,
+                     canonical_view=args.canonical_view)  # fmt: skip
         fails = f", expert failed on seeds {r['failed_seeds'][:20]}" if r["failed_seeds"] else ""
         print(f"wrote {out}: {r['episodes']} episodes, {r['frames']} frames in {r['wall_s']:.0f} s{fails}")
     return 0
@@ -220,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--view-space", default="default", help="the task's view space to draw cameras from (default: default)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted store made with the same arguments")
     s.add_argument("--shard", help="i/N: try only seeds seed+i+k*N, for cluster jobs; join with `anyview merge`")
+    s.add_argument("--canonical-view", action="store_true",
+                   help="also record every frame from the task's fixed canonical camera (data/canonical_rgb, "
+                   "data/canonical_depth), as the STN baselines stn_dp / stn_bct need")  # fmt: skip
     s.add_argument("--all-tasks", action="store_true", help="every paper task, one store each in the --out folder")
     s.add_argument("--paper-counts", action="store_true", help="with --all-tasks: the paper's episode counts (5,185 episodes)")
     s.add_argument("--verbose", action="store_true", help="log each skipped (failed) seed")
@@ -254,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
         "cal_dp / cal_fp train in two stages (the plain policy, then the calibration network) unless --init "
         "gives a trained stage 1. Rerunning the same command resumes from the last checkpoint.",
     )
-    s.add_argument("--policy", required=True, help="dp | cal_dp | fp | cal_fp | bct | act | dp3")
+    s.add_argument("--policy", required=True, help="dp | cal_dp | fp | cal_fp | bct | act | dp3 | stn_dp | stn_bct (stn_*: a store made with --canonical-view)")
     s.add_argument("--dataset", required=True, help="a .zarr store from `anyview generate`")
     s.add_argument("--out", required=True, help="run folder (created; resumed if it holds checkpoints)")
     s.add_argument("--preset", default="cpu", help="configs/<preset>.yaml: cpu (default) or paper")

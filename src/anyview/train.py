@@ -404,13 +404,13 @@ def write_curves(run: Path) -> None:
     plt.close(fig)
 
 
-def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None):
+def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, canonical: bool = False):
     from anyview.data.store import open_store
 
     n = open_store(dataset)["meta/episode_ends"].shape[0]
     train_eps, val_eps = split_episodes(n, cfg.val_fraction, cfg.seed)
     p = cfg.policy
-    ds = FreeViewDataset(dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task)
+    ds = FreeViewDataset(dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical)
     if ds.rgb.shape[1] != p.image_size:
         raise BadConfigError(f"{dataset} has {ds.rgb.shape[1]} px images; the policy expects image_size={p.image_size}")
     return ds, train_eps, val_eps
@@ -476,7 +476,7 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     base_name = "dp" if policy_name == "cal_dp" else "fp"
     if init_ck is not None and init_ck["policy_config"]["policy"] != base_name:
         raise TrainingError(f"--init {init} is a {init_ck['policy_config']['policy']} checkpoint; {policy_name} needs a trained {base_name}")
-    ds, train_eps, val_eps = _datasets(dataset, cfg)
+    ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"))  # STN: canonical frames
     normalizer: Normalizer = ds.normalizer
     meta = {"dataset": str(dataset), "task": ds.task, "train_episodes": train_eps, "val_episodes": val_eps}
     data_meta = _data_meta(dataset)

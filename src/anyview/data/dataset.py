@@ -4,7 +4,10 @@ Each sample is anchored at one frame t of an episode and holds
   - the last ``n_obs`` observations t-n_obs+1 .. t (rgb uint8 [n_obs,3,H,W], depth float32
     metres [n_obs,1,H,W], state [n_obs,9]), repeating the episode's first frame before it starts;
   - the next ``horizon`` actions t .. t+horizon-1, repeating the last action after it ends;
-  - the episode's calibration (7) and intrinsics (4).
+  - the episode's calibration (7) and intrinsics (4);
+  - with ``canonical=True`` (stores from ``anyview generate --canonical-view``), the same
+    ``n_obs`` frames seen from the store's fixed canonical camera: canonical_rgb uint8
+    [n_obs,3,H,W] and canonical_depth float32 metres [n_obs,1,H,W] (the STN baselines' target).
 State and action are min-max normalised to [-1, 1] with statistics fitted once on the
 training episodes (:class:`Normalizer`, saved as JSON with a run).
 """
@@ -18,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from anyview.data.store import open_store
+from anyview.data.store import has_canonical, open_store
 from anyview.errors import BadConfigError
 
 
@@ -88,10 +91,17 @@ class FreeViewDataset(torch.utils.data.Dataset):
         horizon: int = 8,
         normalizer: Normalizer | None = None,
         task: str | None = None,
+        canonical: bool = False,
     ):
         root = open_store(path)
         if task is not None and root.attrs.get("task") != task:
             raise BadConfigError(f"{path} holds task {root.attrs.get('task')!r}, not {task!r}")
+        if canonical and not has_canonical(root):
+            raise BadConfigError(
+                f"{path} has no canonical-view frames (the STN policies need them): "
+                "generate the store with `anyview generate ... --canonical-view`"
+            )
+        self.canonical = bool(canonical)
         self.task = root.attrs.get("task")
         ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
         starts = np.concatenate([[0], ends[:-1]])
@@ -106,6 +116,9 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.depth = np.asarray(root["data/depth"][:][sel])
         self.state = np.asarray(root["data/state"][:][sel], np.float32)
         self.action = np.asarray(root["data/action"][:][sel], np.float32)
+        if self.canonical:
+            self.canonical_rgb = np.asarray(root["data/canonical_rgb"][:][sel])
+            self.canonical_depth = np.asarray(root["data/canonical_depth"][:][sel])
         self.calib = np.asarray(root["meta/calib"][:], np.float32)[episodes]
         self.intrinsics = np.asarray(root["meta/intrinsics"][:], np.float32)[episodes]
         lengths = (ends - starts)[episodes]
@@ -128,7 +141,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, t: int) -> dict[str, torch.Tensor]:
         obs, act, e = self.indices(int(t))
-        return {
+        item = {
             "rgb": torch.from_numpy(np.ascontiguousarray(self.rgb[obs].transpose(0, 3, 1, 2))),
             "depth": torch.from_numpy(self.depth[obs].astype(np.float32)[:, None] / 1000.0),
             "state": torch.from_numpy(self.state_n[obs]),
@@ -136,3 +149,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
             "calib": torch.from_numpy(self.calib[e]),
             "intrinsics": torch.from_numpy(self.intrinsics[e]),
         }
+        if self.canonical:
+            item["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 3, 1, 2)))
+            item["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, None] / 1000.0)
+        return item

@@ -3,6 +3,11 @@
 Scene seeds are tried in order from ``--seed``; the store keeps, in seed order, the first N
 seeds whose expert episode succeeds. Workers only simulate; the parent commits in seed
 order, so the arrays are byte-identical for any number of workers.
+
+With ``canonical_view=True`` (``--canonical-view``) every frame is also rendered from one fixed
+camera per task, :func:`canonical_camera`, the alignment target of the STN baselines (paper
+appendix A.5). It is rendered after the free-view frame with the scene's one camera moved there
+and back, so the free-view arrays are bit-identical to those of a run without it.
 """
 
 from __future__ import annotations
@@ -14,12 +19,15 @@ from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 
+import mujoco
 import numpy as np
 from tqdm import tqdm
 
 import anyview
+from anyview import geometry as geo
 from anyview.data.store import StoreWriter
 from anyview.errors import AnyviewError
+from anyview.sim.camera import Camera
 from anyview.sim.env import FreeViewEnv
 
 log = logging.getLogger("anyview.generate")
@@ -38,16 +46,55 @@ PAPER_COUNTS = {
 }
 
 
-def record_episode(env: FreeViewEnv, seed: int) -> dict | None:
-    """The expert's episode for ``seed`` as arrays, or None if the expert failed."""
+def canonical_camera(env: FreeViewEnv) -> Camera:
+    """The task's canonical camera: from the centre of the first box of its ``default`` view
+    space, looking at that space's target (no jitter), with the middle of its fovy range.
+
+    It depends on the task and the image size only (not on ``--view-space`` or any seed), so
+    every episode of every store of a task at one image size shares it.
+    """
+    vs = env.view_spaces["default"]
+    return Camera(
+        position=vs.boxes[0].center, target=np.asarray(vs.target, dtype=np.float64),
+        fovy=float(np.mean(vs.fovy)), width=env.width, height=env.height,
+    )  # fmt: skip
+
+
+def _set_camera(env: FreeViewEnv, cam: Camera) -> None:
+    s = env.scene
+    s.set_camera(cam.base_from_cam, cam.fovy)
+    # Camera poses in data come from the model's; recompute only them (no physics touched).
+    mujoco.mj_camlight(s.model, s.data)
+
+
+def render_canonical(env: FreeViewEnv, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """rgb uint8 [H,W,3] and depth uint16 mm [H,W] of the current state seen from ``cam``;
+    the env's free-view camera is restored afterwards."""
+    _set_camera(env, cam)
+    try:
+        rgb, depth_m = env.renderer.render(env.scene.data, env.scene.camera_id)
+    finally:
+        _set_camera(env, env.camera)
+    return rgb, geo.depth_to_mm(depth_m)
+
+
+def record_episode(env: FreeViewEnv, seed: int, canonical: Camera | None = None) -> dict | None:
+    """The expert's episode for ``seed`` as arrays, or None if the expert failed. With a
+    ``canonical`` camera every frame is also rendered from it (``canonical_rgb``/``_depth``)."""
     obs, _ = env.reset(seed)
     frames: dict[str, list] = {"rgb": [], "depth": [], "state": [], "action": []}
+    if canonical is not None:
+        frames.update(canonical_rgb=[], canonical_depth=[])
     info = {"success": False}
     done = False
     while not done:
         action = env.expert.act(obs)
         for k in ("rgb", "depth", "state"):
             frames[k].append(obs[k])
+        if canonical is not None:
+            rgb, depth = render_canonical(env, canonical)
+            frames["canonical_rgb"].append(rgb)
+            frames["canonical_depth"].append(depth)
         frames["action"].append(action.astype(np.float32))
         obs, _, term, trunc, info = env.step(action)
         done = term or trunc
@@ -55,33 +102,42 @@ def record_episode(env: FreeViewEnv, seed: int) -> dict | None:
         return None
     ep = {k: np.stack(v) for k, v in frames.items()}
     ep.update(calib=obs["calib"], extrinsics=obs["extrinsics"], intrinsics=obs["intrinsics"], seed=seed, success=True)
+    if canonical is not None:
+        ep.update(
+            canonical_extrinsics=canonical.extrinsics.astype(np.float32),
+            canonical_intrinsics=canonical.intrinsics.astype(np.float32),
+        )
     return ep
 
 
 _ENV: FreeViewEnv | None = None
+_CANONICAL: Camera | None = None
 
 
-def _init_worker(task: str, image_size: int, view_space: str) -> None:
-    global _ENV
+def _init_worker(task: str, image_size: int, view_space: str, canonical_view: bool = False) -> None:
+    global _ENV, _CANONICAL
     _ENV = FreeViewEnv(task, image_size=image_size, view_space=view_space)
+    _CANONICAL = canonical_camera(_ENV) if canonical_view else None
 
 
 def _work(seed: int) -> tuple[int, dict | None]:
-    return seed, record_episode(_ENV, seed)
+    return seed, record_episode(_ENV, seed, canonical=_CANONICAL)
 
 
 def _episodes(
-    task: str, image_size: int, view_space: str, first_seed: int, workers: int, stride: int = 1
+    task: str, image_size: int, view_space: str, first_seed: int, workers: int, stride: int = 1,
+    canonical_view: bool = False,
 ) -> Iterator[tuple[int, dict | None]]:
     """(seed, episode or None) for seeds first_seed, first_seed+stride, ... in order, forever."""
+    init = (task, image_size, view_space, canonical_view)
     if workers <= 1:
-        _init_worker(task, image_size, view_space)
+        _init_worker(*init)
         seed = first_seed
         while True:
             yield _work(seed)
             seed += stride
     ctx = mp.get_context("spawn")  # fresh GL contexts; fork would share the parent's
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(task, image_size, view_space)) as pool:
+    with ctx.Pool(workers, initializer=_init_worker, initargs=init) as pool:
         # A bounded window of seeds in flight, collected in seed order (Pool.imap would
         # drain an endless seed iterator into its queue).
         pending: deque = deque()
@@ -105,12 +161,14 @@ def generate(
     shard: tuple[int, int] = (0, 1),
     max_failures: int | None = None,
     progress: bool = True,
+    canonical_view: bool = False,
 ) -> dict:
     """Write the first ``episodes`` successful expert episodes from ``seed`` on to ``out``.
 
     With ``shard=(i, n)`` only the seeds ``seed + i + k*n`` are tried and the shard stores
     ``ceil(episodes/n) + 1`` of them; :func:`anyview.data.merge.merge` turns the n shards into
-    exactly the store an unsharded run would have written.
+    exactly the store an unsharded run would have written. ``canonical_view`` also records
+    every frame from the task's :func:`canonical_camera` (data/canonical_rgb, _depth).
     """
     index, count = shard
     if not 0 <= index < count:
@@ -130,8 +188,13 @@ def generate(
         "max_steps": probe.max_steps,
         "shard": [index, count],
     }
+    canonical = None
+    if canonical_view:
+        cam = canonical_camera(probe)
+        canonical = (cam.extrinsics.astype(np.float32), cam.intrinsics.astype(np.float32))
+        attrs["canonical_view"] = True
     probe.close()
-    writer = StoreWriter.resume(out, attrs) if resume else StoreWriter.create(out, attrs)
+    writer = StoreWriter.resume(out, attrs) if resume else StoreWriter.create(out, attrs, canonical=canonical)
     done = writer.n_episodes
     next_seed = seed + index if writer.last_seed() is None else writer.last_seed() + count
     max_failures = max_failures if max_failures is not None else max(20, episodes)
@@ -139,7 +202,7 @@ def generate(
     t0 = time.time()
     if done < episodes:
         bar = tqdm(total=episodes, initial=done, unit="ep", desc=f"generate {task}", disable=not progress)
-        stream = _episodes(task, image_size, view_space, next_seed, workers, stride=count)
+        stream = _episodes(task, image_size, view_space, next_seed, workers, stride=count, canonical_view=canonical_view)
         try:
             for s, ep in stream:
                 if ep is None:

@@ -12,7 +12,16 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from anyview.data.store import DATA, META, StoreError, StoreWriter, open_store
+from anyview.data.store import (
+    CANONICAL_CAMERA,
+    CANONICAL_DATA,
+    DATA,
+    META,
+    StoreError,
+    StoreWriter,
+    has_canonical,
+    open_store,
+)
 
 
 def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bool = True) -> dict:
@@ -23,6 +32,10 @@ def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bo
         vals = {str(a.get(key)) for a in attrs}
         if len(vals) > 1:
             raise StoreError(f"shards disagree on {key}: {sorted(vals)}")
+    canonical = {has_canonical(r) for r in roots}
+    if len(canonical) > 1:
+        raise StoreError("shards disagree on canonical_view: some were generated with --canonical-view, some without")
+    camera = tuple(roots[0][f"meta/{k}"][...] for k in CANONICAL_CAMERA) if canonical == {True} else None
     got = sorted(a.get("shard", [0, 1])[0] for a in attrs)
     if got != list(range(n)) or any(a.get("shard", [0, 1])[1] != n for a in attrs):
         raise StoreError(f"need shards 0..{n - 1} of {n} exactly once, got indices {got}")
@@ -37,13 +50,16 @@ def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bo
         raise StoreError(f"the shards hold {len(index)} episodes below seed {frontier + 1}, fewer than {episodes}: generate more per shard")
     merged = {k: v for k, v in attrs[0].items() if k not in ("shard", "last_tried_seed")}
     merged["shard"] = [0, 1]
-    writer = StoreWriter.create(out, merged)
+    writer = StoreWriter.create(out, merged, canonical=camera)
     for seed, k, e in tqdm(index[:episodes], desc="merge", unit="ep", disable=not progress):
         r = roots[k]
         ends = r["meta/episode_ends"]
         a, b = (int(ends[e - 1]) if e else 0), int(ends[e])
         ep = {name: r[f"data/{name}"][a:b] for name in DATA}
         ep.update({name: r[f"meta/{name}"][e] for name in META})
+        if camera is not None:  # the writer checks every shard's camera against the first's
+            ep.update({name: r[f"data/{name}"][a:b] for name in CANONICAL_DATA})
+            ep.update({name: r[f"meta/{name}"][...] for name in CANONICAL_CAMERA})
         writer.append(ep)
     writer.root.attrs["last_tried_seed"] = index[episodes - 1][0]
     return {"episodes": writer.n_episodes, "frames": writer.n_frames, "frontier_seed": frontier}

@@ -10,12 +10,16 @@ from anyview.policies.bct.modeling import BCTransformerPolicy
 from anyview.policies.cal_dp.modeling import CalibrationDiffusionPolicy
 from anyview.policies.dp.modeling import DiffusionPolicy
 from anyview.policies.dp3.modeling import DP3Policy
+from anyview.policies.stn.modeling import STNBCTPolicy, STNDiffusionPolicy
 
 # The diffusion / flow family (DP's network, with or without the calibration twin) and the
 # SPEC §7 baselines. BC-T and ACT predict deterministically (their generator is unused).
 DIFFUSION_POLICIES = ("dp", "cal_dp", "fp", "cal_fp")
 BASELINES = {"bct": BCTransformerPolicy, "act": ACTPolicy, "dp3": DP3Policy}
-POLICIES = (*DIFFUSION_POLICIES, *BASELINES)
+# ManiWhere's spatial transformer on DP / BC-T (paper A.5): baselines too, listed apart because
+# they train only on stores with canonical-view frames (`anyview generate --canonical-view`).
+STN_POLICIES = {"stn_dp": STNDiffusionPolicy, "stn_bct": STNBCTPolicy}
+POLICIES = (*DIFFUSION_POLICIES, *BASELINES, *STN_POLICIES)
 
 
 def make_policy(config: PolicyConfig, normalizer: Normalizer | None) -> Policy:
@@ -25,6 +29,8 @@ def make_policy(config: PolicyConfig, normalizer: Normalizer | None) -> Policy:
         return CalibrationDiffusionPolicy(config, normalizer)
     if config.policy in BASELINES:
         return BASELINES[config.policy](config, normalizer)
+    if config.policy in STN_POLICIES:
+        return STN_POLICIES[config.policy](config, normalizer)
     raise UnknownNameError("policy", config.policy, POLICIES)
 
 
@@ -32,6 +38,7 @@ __all__ = [
     "BASELINES",
     "DIFFUSION_POLICIES",
     "POLICIES",
+    "STN_POLICIES",
     "ACTPolicy",
     "BCTransformerPolicy",
     "CalibrationDiffusionPolicy",
@@ -39,5 +46,7 @@ __all__ = [
     "DiffusionPolicy",
     "Policy",
     "PolicyConfig",
+    "STNBCTPolicy",
+    "STNDiffusionPolicy",
     "make_policy",
 ]
