@@ -310,3 +310,9 @@ if __name__ == "__main__":
             _worker_resume(Path(sys.argv[2]), sys.argv[3])
     finally:
         D.cleanup()
+    # Leave without the interpreter's teardown: one run (of ~10) aborted a rank with "terminate
+    # called without an active exception", a libstdc++ message typical of threads (gloo's) still
+    # joinable at teardown; the cause was not pinned down. The test checks the written files.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
