@@ -41,7 +41,10 @@ def batch(cfg, b):
         "action": torch.rand(b, p.horizon, 9) * 2 - 1,
         # a real camera in front of the robot looking at the table, so DP3's crop keeps points
         "calib": torch.tensor(CALIB, dtype=torch.float32).expand(b, 7).clone(),
-        "intrinsics": torch.rand(b, 4),
+        "intrinsics": torch.tensor([s * 1.2, s * 1.2, (s - 1) / 2, (s - 1) / 2]).expand(b, 4).clone(),  # ~45 deg fovy
+        # STN policies align to a canonical view recorded beside each frame
+        "canonical_rgb": torch.randint(0, 255, (b, p.n_obs, 3, s, s), dtype=torch.uint8),
+        "canonical_depth": torch.rand(b, p.n_obs, 1, s, s) * 2,
     }
 
 
