@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from policy_helpers import fit_one_batch
 
 from anyview import geometry as geo
 from anyview.data.dataset import Normalizer
@@ -96,27 +97,10 @@ def test_shapes_and_determinism(normalizer: Normalizer, name: str) -> None:
     ]
 
 
-def _fit(policy, batch, steps: int, lr: float) -> list[float]:
-    policy.train()
-    opt = torch.optim.Adam(policy.parameters(), lr=lr)
-    # Cosine decay as the trainer's: a sharp mixture (BC-T) keeps swapping modes at a constant lr.
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
-    losses = []
-    for _ in range(steps):
-        loss = policy.compute_loss(batch, generator=torch.Generator().manual_seed(7))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        losses.append(loss.item())
-    policy.eval()
-    return losses
-
-
 @pytest.mark.parametrize("name", ["act", "dp3"])
 def test_one_batch_overfits(normalizer: Normalizer, name: str) -> None:
     policy = build(normalizer, name)
-    losses = _fit(policy, make_batch(), 150, 2e-3)
+    losses = fit_one_batch(policy, make_batch(), 150, 2e-3)
     assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
 
 
@@ -134,7 +118,7 @@ def test_bct_one_batch_overfits(normalizer: Normalizer) -> None:
         return (normalizer.normalize("action", predict(policy, obs)) - batch["action"]).abs().mean().item()
 
     before = error()
-    losses = _fit(policy, batch, 150, 2e-3)
+    losses = fit_one_batch(policy, batch, 150, 2e-3)
     assert error() < before / 10, (before, error())
     assert losses[-1] < losses[0] - 3.0, (losses[0], losses[-1])
 
@@ -142,7 +126,7 @@ def test_bct_one_batch_overfits(normalizer: Normalizer) -> None:
 @pytest.mark.parametrize("name", NAMES)
 def test_state_dict_round_trip(normalizer: Normalizer, name: str) -> None:
     trained = build(normalizer, name)
-    _fit(trained, make_batch(), 2, 1e-3)  # weights that differ from any fresh init
+    fit_one_batch(trained, make_batch(), 2, 1e-3)  # weights that differ from any fresh init
     fresh = build(normalizer, name, seed=5)
     obs = make_batch(2)
     assert not torch.equal(predict(fresh, obs), predict(trained, obs))

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 import zarr
+from policy_helpers import fit_one_batch
 
 from anyview.data.dataset import FreeViewDataset, Normalizer
 from anyview.data.generate import canonical_camera, generate, render_canonical
@@ -245,26 +246,10 @@ def test_identity_at_init() -> None:
     assert wrapped.feature_map(x).shape == (2, 64, 4, 4)
 
 
-def _fit(policy, batch, steps: int, lr: float) -> list[float]:
-    policy.train()
-    opt = torch.optim.Adam(policy.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
-    losses = []
-    for _ in range(steps):
-        loss = policy.compute_loss(batch, generator=torch.Generator().manual_seed(7))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        losses.append(loss.item())
-    policy.eval()
-    return losses
-
-
 def test_stn_dp_one_batch_overfits(normalizer: Normalizer) -> None:
     policy = build(normalizer, "stn_dp")
     batch = make_batch()
-    losses = _fit(policy, batch, 120, 2e-3)
+    losses = fit_one_batch(policy, batch, 120, 2e-3)
     assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
 
 
@@ -276,7 +261,7 @@ def test_stn_bct_one_batch_overfits(normalizer: Normalizer) -> None:
     policy.train()
     policy.compute_loss(batch)
     align0 = policy.last_losses["align"]
-    losses = _fit(policy, batch, 120, 2e-3)
+    losses = fit_one_batch(policy, batch, 120, 2e-3)
     policy.train()
     policy.compute_loss(batch)
     assert losses[-1] < losses[0] - 3.0, (losses[0], losses[-1])
@@ -286,7 +271,7 @@ def test_stn_bct_one_batch_overfits(normalizer: Normalizer) -> None:
 @pytest.mark.parametrize("name", NAMES)
 def test_state_dict_round_trip(normalizer: Normalizer, name: str) -> None:
     trained = build(normalizer, name)
-    _fit(trained, make_batch(), 3, 1e-2)
+    fit_one_batch(trained, make_batch(), 3, 1e-2)
     fresh = build(normalizer, name, seed=5)
     obs = free_view(make_batch(2))
     assert not torch.equal(predict(fresh, obs), predict(trained, obs))
