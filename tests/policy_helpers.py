@@ -1,6 +1,20 @@
 """Helpers shared by the policy tests."""
 
+import numpy as np
 import torch
+
+from anyview.data.dataset import Normalizer
+
+
+def tiny_normalizer() -> Normalizer:
+    """Min-max statistics of random states and actions (the policy tests' normaliser)."""
+    rng = np.random.default_rng(0)
+    return Normalizer.fit({"state": rng.normal(size=(64, 9)) * 0.3, "action": rng.normal(size=(64, 9)) * 0.3})
+
+
+def predict(policy, obs, seed: int = 123) -> torch.Tensor:
+    """Actions with the sampling noise fixed by ``seed``."""
+    return policy.predict_action(obs, generator=torch.Generator().manual_seed(seed))
 
 
 def fit_one_batch(policy, batch, steps: int, lr: float) -> list[float]:

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from policy_helpers import fit_one_batch
+from policy_helpers import fit_one_batch, predict, tiny_normalizer
 
 from anyview import geometry as geo
 from anyview.data.dataset import Normalizer
@@ -39,8 +39,7 @@ def single_thread() -> Iterator[None]:
 
 @pytest.fixture(scope="module")
 def normalizer() -> Normalizer:
-    rng = np.random.default_rng(0)
-    return Normalizer.fit({"state": rng.normal(size=(64, 9)) * 0.3, "action": rng.normal(size=(64, 9)) * 0.3})
+    return tiny_normalizer()
 
 
 def camera() -> tuple[np.ndarray, np.ndarray]:
@@ -68,10 +67,6 @@ def make_batch(seed: int = 0) -> dict[str, torch.Tensor]:
 def build(normalizer: Normalizer, name: str, seed: int = 0, **overrides):
     torch.manual_seed(seed)
     return make_policy(replace(BASE, policy=name, **overrides), normalizer).eval()
-
-
-def predict(policy, obs, seed: int = 123) -> torch.Tensor:
-    return policy.predict_action(obs, generator=torch.Generator().manual_seed(seed))
 
 
 def test_registered() -> None:

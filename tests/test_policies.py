@@ -5,9 +5,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import replace
 
-import numpy as np
 import pytest
 import torch
+from policy_helpers import predict, tiny_normalizer
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
@@ -39,8 +39,7 @@ def single_thread() -> Iterator[None]:
 
 @pytest.fixture(scope="module")
 def normalizer() -> Normalizer:
-    rng = np.random.default_rng(0)
-    return Normalizer.fit({"state": rng.normal(size=(64, 9)) * 0.3, "action": rng.normal(size=(64, 9)) * 0.3})
+    return tiny_normalizer()
 
 
 def make_batch(seed: int = 0) -> dict[str, torch.Tensor]:
@@ -59,10 +58,6 @@ def make_batch(seed: int = 0) -> dict[str, torch.Tensor]:
 def build(normalizer: Normalizer, seed: int = 0, **overrides) -> DiffusionPolicy:
     torch.manual_seed(seed)
     return make_policy(replace(BASE, **overrides), normalizer).eval()
-
-
-def predict(policy, obs, seed: int = 123) -> torch.Tensor:
-    return policy.predict_action(obs, generator=torch.Generator().manual_seed(seed))
 
 
 def stage2(normalizer: Normalizer, dp: DiffusionPolicy, **overrides) -> CalibrationDiffusionPolicy:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 import zarr
-from policy_helpers import fit_one_batch
+from policy_helpers import fit_one_batch, predict, tiny_normalizer
 
 from anyview.data.dataset import FreeViewDataset, Normalizer
 from anyview.data.generate import canonical_camera, generate, render_canonical
@@ -180,8 +180,7 @@ def test_generate_help_names_the_flag() -> None:
 
 @pytest.fixture(scope="module")
 def normalizer() -> Normalizer:
-    rng = np.random.default_rng(0)
-    return Normalizer.fit({"state": rng.normal(size=(64, 9)) * 0.3, "action": rng.normal(size=(64, 9)) * 0.3})
+    return tiny_normalizer()
 
 
 def make_batch(seed: int = 0) -> dict[str, torch.Tensor]:
@@ -205,10 +204,6 @@ def free_view(batch: dict) -> dict:
 def build(normalizer: Normalizer, name: str, seed: int = 0, **overrides):
     torch.manual_seed(seed)
     return make_policy(replace(BASE, policy=name, **overrides), normalizer).eval()
-
-
-def predict(policy, obs, seed: int = 123) -> torch.Tensor:
-    return policy.predict_action(obs, generator=torch.Generator().manual_seed(seed))
 
 
 def test_registered() -> None:
