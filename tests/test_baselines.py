@@ -166,6 +166,25 @@ def test_cloud_crop_and_empty_cloud() -> None:
     assert torch.equal(cloud[1], torch.zeros(32, 3))
 
 
+def test_dp3_cloud_cache_changes_nothing(normalizer: Normalizer, monkeypatch) -> None:
+    """The memoised clouds equal freshly sampled ones, and a frame seen before is not sampled again."""
+    from anyview.policies.dp3 import modeling
+
+    policy = make_policy(replace(BASE, policy="dp3"), normalizer)
+    batch = make_batch(3)
+    first = policy.point_clouds(batch)
+    assert len(policy._cloud_cache) == B * N_OBS
+    calls: list[int] = []
+    real = modeling.sample_cloud
+    monkeypatch.setattr(modeling, "sample_cloud", lambda d, *a: calls.append(d.shape[0]) or real(d, *a))
+    mixed = {k: torch.cat([v[:2], make_batch(4)[k][:2]]) for k, v in batch.items()}
+    again = policy.point_clouds(mixed)
+    assert calls == [2 * N_OBS]  # only the two new samples' frames
+    assert torch.equal(again[:2], first[:2])
+    fresh = make_policy(replace(BASE, policy="dp3"), normalizer)
+    assert torch.equal(fresh.point_clouds(mixed), again)
+
+
 def test_point_cloud_lands_on_the_cube() -> None:
     """Depth back-projected with the recorded intrinsics and calibration puts the cube's pixels
     on the cube in the base frame (against the simulator's own cube pose)."""

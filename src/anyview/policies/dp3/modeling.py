@@ -9,7 +9,10 @@ A PointNet-style encoder (per-point MLP 3->64->128->256 with LayerNorm, max-pool
 frames; with the state MLP's features of all ``n_obs`` states they are the global condition of
 DP's ConditionalUnet1D. As in DP3 the network predicts the clean chunk (``prediction_type
 sample``), trained with DDPM and sampled with DDIM (or DDPM, ``sampler``).
-The clouds are computed per batch (DP3 pre-computes them offline; our stores hold depth only).
+DP3 pre-computes the clouds offline; our stores hold depth only, so the policy memoises each
+frame's cloud by the frame's content (depth, intrinsics, calibration): from the second epoch on a
+training step samples no cloud it has sampled before. The cloud is a deterministic function of
+those inputs, so the cache changes no result, only the time (and costs ~6 KB per frame).
 
 The point cloud uses the calibration the policy is *told* (``calib``), not the true extrinsics,
 so calibration noise at evaluation moves the cloud as it would on a real robot. Farthest-point
@@ -18,6 +21,8 @@ a cpu-preset training step on CPU (a few ms per step on a GPU).
 """
 
 from __future__ import annotations
+
+import hashlib
 
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
@@ -134,6 +139,15 @@ def sample_cloud(
     return torch.where(nonempty[:, None, None], cloud, torch.zeros_like(cloud)), nonempty
 
 
+def _frame_key(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> bytes:
+    h = hashlib.blake2b(digest_size=16)
+    for t in (depth, intrinsics, calib):
+        t = t.detach().float().contiguous().cpu()
+        h.update(str(tuple(t.shape)).encode())
+        h.update(t.numpy().tobytes())
+    return h.digest()
+
+
 # ---------------------------------------------------------------- networks
 
 
@@ -189,6 +203,8 @@ class DP3Policy(Policy):
                 f"dp3_crop_lo/hi must be 3 numbers each with lo < hi, got {c.dp3_crop_lo}, {c.dp3_crop_hi}"
             )
         self.register_buffer("crop_lo", lo, persistent=False)
+        self._cloud_cache: dict[bytes, Tensor] = {}
+        self.cloud_cache_limit = 200_000  # frames; beyond it new clouds are computed, not stored
         self.register_buffer("crop_hi", hi, persistent=False)
         self.objective = SampleDiffusionObjective(c.num_train_timesteps, c.num_inference_steps, c.sampler)
         self.point_encoder = PointEncoder(c.dp3_point_dim)
@@ -210,8 +226,18 @@ class DP3Policy(Policy):
         d = depth[:, -k:, 0].flatten(0, 1)
         intr = batch["intrinsics"].repeat_interleave(k, dim=0)
         calib = batch["calib"].repeat_interleave(k, dim=0)
-        cloud, _ = sample_cloud(d, intr, calib, self.crop_lo, self.crop_hi, self.config.dp3_n_points)
-        return cloud.view(b, k, -1, 3)
+        keys = [_frame_key(d[i], intr[i], calib[i]) for i in range(d.shape[0])]
+        todo = [i for i, key in enumerate(keys) if key not in self._cloud_cache]
+        clouds: dict[int, Tensor] = {}
+        if todo:
+            sel = torch.tensor(todo, device=d.device)
+            new, _ = sample_cloud(d[sel], intr[sel], calib[sel], self.crop_lo, self.crop_hi, self.config.dp3_n_points)
+            for j, i in enumerate(todo):
+                clouds[i] = new[j]
+                if len(self._cloud_cache) < self.cloud_cache_limit:
+                    self._cloud_cache[keys[i]] = new[j].clone()
+        out = torch.stack([clouds[i] if i in clouds else self._cloud_cache[key] for i, key in enumerate(keys)])
+        return out.to(d.device).view(b, k, -1, 3)
 
     def encode(self, batch: dict[str, Tensor]) -> Tensor:
         state = batch["state"].float()
