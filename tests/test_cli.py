@@ -42,11 +42,6 @@ def test_gallery_writes_a_grid(tmp_path):
     assert img[:50, :50].std() > 10  # a real picture, not a blank tile
 
 
-def test_unbuilt_commands_say_so():
-    r = run("calibrate", "--images", "x", "--board", "9x6", "--square", "0.03", "--out", "c.json")
-    assert r.returncode == 2 and "not implemented yet" in r.stderr
-
-
 def test_help_explains_every_flag():
     r = run("gallery", "--help")
     assert r.returncode == 0

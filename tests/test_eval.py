@@ -91,7 +91,21 @@ def test_refuses_overlapping_seeds_and_wrong_task(trained, tmp_path):
         evaluate(EvalConfig(str(trained), "lift_cube", episodes=2, calib_noise=-1), tmp_path / "d", progress=False)
     with pytest.raises(AnyviewError, match="valid view spaces"):
         evaluate(EvalConfig(str(trained), "lift_cube", episodes=2, view_space="nope"), tmp_path / "e", progress=False)
+    with pytest.raises(AnyviewError, match="does not fit a cal_dp policy"):
+        evaluate(EvalConfig(str(trained), "lift_cube", episodes=2, sampler="euler"), tmp_path / "f", progress=False)
+    with pytest.raises(AnyviewError, match="inference-steps must be >= 1"):
+        evaluate(EvalConfig(str(trained), "lift_cube", episodes=2, inference_steps=0), tmp_path / "g", progress=False)
     assert not (tmp_path / "a").exists()  # refused before anything was written
+
+
+def test_sampler_override_changes_sampling_not_weights(trained):
+    from anyview.train import load_policy
+
+    ddim, ddpm = load_policy(trained), load_policy(trained, sampler="ddpm")
+    assert ddim.objective.sampler == "ddim" and ddpm.objective.sampler == "ddpm"
+    assert load_policy(trained, inference_steps=7).objective.num_sample_steps == 7
+    sd, sp = ddim.state_dict(), ddpm.state_dict()
+    assert all(torch.equal(sd[k], sp[k]) for k in sd)
 
 
 def test_cli_errors_are_one_line(tmp_path):

@@ -11,10 +11,18 @@ import sys
 import anyview  # noqa: F401  (sets the headless GL backend before mujoco is imported)
 from anyview.errors import AnyviewError
 
-NOT_YET = {
-    "calibrate": "checkerboard camera calibration",
-    "benchmark": "run a benchmark suite",
-}
+NOT_YET: dict[str, str] = {}
+
+
+def _lazy(module: str, func: str = "run_cli"):
+    """A command whose implementation (and its imports) load only when it runs."""
+
+    def run(args: argparse.Namespace) -> int:
+        import importlib
+
+        return int(getattr(importlib.import_module(module), func)(args) or 0)
+
+    return run
 
 
 def cmd_tasks(args: argparse.Namespace) -> int:
@@ -153,7 +161,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         checkpoint=args.checkpoint, task=args.task, episodes=args.episodes, seed=args.seed, protocol=args.protocol,
         n_views=args.n_views, calib_noise=args.calib_noise, view_space=args.view_space,
         n_action_steps=args.n_action_steps, workers=args.workers, videos=args.videos, image_size=args.image_size,
-        use_ema=not args.no_ema,
+        use_ema=not args.no_ema, sampler=args.sampler, inference_steps=args.inference_steps,
     )  # fmt: skip
     info = evaluate(cfg, args.out)
     a = info["aggregated"]
@@ -296,6 +304,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--videos", type=int, default=0, help="write MP4s of the first K episodes (default: 0)")
     s.add_argument("--image-size", type=int, help="expert/random only: image size (policies use their own)")
     s.add_argument("--no-ema", action="store_true", help="use the raw weights instead of the EMA weights")
+    s.add_argument("--sampler", choices=("ddim", "ddpm", "euler"), help="sample with this instead of the trained "
+                   "setting: ddim or ddpm for diffusion policies, euler for flow policies (default: as trained)")  # fmt: skip
+    s.add_argument("--inference-steps", type=int, help="DDIM or Euler integration steps (default: as trained; DDPM "
+                   "always runs all training steps)")  # fmt: skip
     s.set_defaults(func=cmd_eval)
 
     s = sub.add_parser(
@@ -313,6 +325,62 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--videos", type=int, default=4, help="videos of the first K evaluation episodes (default: 4)")
     s.add_argument("--workers", type=int, default=2, help="simulation processes (default: 2)")
     s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser(
+        "calibrate",
+        help="camera calibration from checkerboard images (T_cam_from_base, intrinsics)",
+        description="Detect a checkerboard in every image of --images and estimate the camera's pose in the robot "
+        "base frame: with --board-pose the board lies at a known pose in the base frame; with --hand-eye the board "
+        "is fixed to the gripper (or the world) and the robot's recorded poses are solved with OpenCV's hand-eye "
+        "calibration. Images where the board is not found are listed and skipped. Writes the calibration JSON "
+        "(intrinsics, extrinsics, 7-D calib, reprojection error) that `anyview import` reads.",
+    )
+    s.add_argument("--images", required=True, help="folder of board images (.png / .jpg)")
+    s.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6 for a board of 10x7 squares")
+    s.add_argument("--square", required=True, type=float, help="side of one square in metres")
+    g = s.add_mutually_exclusive_group(required=True)
+    g.add_argument("--board-pose", help='JSON {"T_base_from_board": 4x4}: the board\'s pose in the robot base frame')
+    g.add_argument("--hand-eye", help="JSON of the robot's poses per image (board on the gripper or in the world)")
+    s.add_argument("--intrinsics", help='JSON {"fx","fy","cx","cy","width","height","dist":[k1,k2,p1,p2,k3]}; '
+                   "estimated from the images when absent")  # fmt: skip
+    s.add_argument("--out", required=True, help="output calibration JSON")
+    s.set_defaults(func=_lazy("anyview.calibrate"))
+
+    s = sub.add_parser(
+        "import",
+        help="turn recorded real-robot episodes into a dataset store",
+        description="Convert a folder of recorded episodes (RGB frames, 16-bit depth PNGs in mm, 9-D states and "
+        "actions, a calibration JSON from `anyview calibrate`; layout in docs/real_robot.md) into a store of "
+        "SPEC section 4. Every malformed input stops with one line naming the file; nothing is written then.",
+    )
+    s.add_argument("src", help="the recordings folder")
+    s.add_argument("--format", default="folder", choices=("folder",), help="input layout (default: folder)")
+    s.add_argument("--out", required=True, help="output store, a path ending in .zarr")
+    s.add_argument("--task", help="task name stored with the data (default: the folder's meta.json, else 'real')")
+    s.add_argument("--image-size", type=int, help="centre-crop to square and resize to this size, adjusting the "
+                   "intrinsics (default: keep the recorded size, which must be square)")  # fmt: skip
+    s.set_defaults(func=_lazy("anyview.data.importer"))
+
+    s = sub.add_parser(
+        "benchmark",
+        help="run a paper table end to end: generate, train, evaluate, report",
+        description="Orchestrate generate -> train -> evaluate for a suite of the paper's experiments and write "
+        "OUT/results.md (the paper's table layout, every cell linked to its eval_info.json and the commands that "
+        "made it), OUT/results.csv and plots. Datasets, runs and evaluations are kept under OUT keyed by a hash of "
+        "their configuration: rerunning reuses what is unchanged and resumes what was interrupted.",
+    )
+    s.add_argument("--suite", required=True, help="table2 | structure | view_space | data_size | lr | calib_noise | "
+                   "sampler | multi_view (see docs/benchmark.md)")  # fmt: skip
+    s.add_argument("--scale", default="cpu", help="cpu (laptop: 64 px, small CNN, 100 episodes) or paper (256 px, "
+                   "ResNet-18, the paper's episode counts) (default: cpu)")  # fmt: skip
+    s.add_argument("--out", required=True, help="benchmark folder (shared by suites: their common jobs run once)")
+    s.add_argument("--tasks", help="comma-separated subset of the suite's tasks (default: all of the suite's)")
+    s.add_argument("--methods", help="comma-separated subset of the suite's methods (default: all of the suite's)")
+    s.add_argument("--workers", type=int, default=2, help="simulation processes for generate and eval (default: 2)")
+    s.add_argument("--dry-run", action="store_true", help="print the commands that would run, one per line "
+                   "(for a cluster scheduler), and run nothing")  # fmt: skip
+    s.add_argument("--report-only", action="store_true", help="rewrite results.md/csv/plots from what is done")
+    s.set_defaults(func=_lazy("anyview.benchmark"))
 
     for name, help_text in NOT_YET.items():
         s = sub.add_parser(name, help=f"{help_text} (not implemented yet)", description=f"{help_text} (not implemented yet)")

@@ -509,12 +509,28 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     return {"run": str(out), **r}
 
 
-def load_policy(checkpoint: str | Path, use_ema: bool = True):
-    """Rebuild a trained policy from a checkpoint (or run folder) alone."""
+def load_policy(checkpoint: str | Path, use_ema: bool = True, sampler: str | None = None, inference_steps: int | None = None):
+    """Rebuild a trained policy from a checkpoint (or run folder) alone. ``sampler`` (ddim | ddpm |
+    euler) and ``inference_steps`` replace the trained policy's sampling settings: they are
+    inference-only (the same weights sample either way)."""
     from anyview.policies import make_policy
 
     ck = load_checkpoint(checkpoint)
-    policy = make_policy(PolicyConfig.from_dict(ck["policy_config"]), Normalizer.from_json(ck["normalizer"]))
+    pc = dict(ck["policy_config"])
+    flow = pc.get("policy") in ("fp", "cal_fp")
+    if sampler is not None:
+        from anyview.policies.objectives import SAMPLERS
+
+        valid = ("euler",) if flow else SAMPLERS
+        if sampler not in valid:
+            raise BadConfigError(f"sampler {sampler!r} does not fit a {pc.get('policy')} policy; valid: {', '.join(valid)}")
+        if not flow:
+            pc["sampler"] = sampler
+    if inference_steps is not None:
+        if inference_steps < 1:
+            raise BadConfigError(f"inference steps must be >= 1, got {inference_steps}")
+        pc["num_inference_steps"] = int(inference_steps)
+    policy = make_policy(PolicyConfig.from_dict(pc), Normalizer.from_json(ck["normalizer"]))
     policy.load_state_dict(ck["model"])
     if use_ema and ck.get("ema") is not None:
         from anyview.nn.ema import EMA

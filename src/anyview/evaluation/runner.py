@@ -42,6 +42,8 @@ class EvalConfig:
     videos: int = 0
     image_size: int | None = None  # reference agents only (policies use their own)
     use_ema: bool = True
+    sampler: str | None = None  # ddim | ddpm | euler: replaces the policy's sampler (None: as trained)
+    inference_steps: int | None = None  # DDIM / Euler steps (None: as trained; DDPM always uses all)
     extra: dict = field(default_factory=dict)
 
 
@@ -69,7 +71,7 @@ def _make_agent(cfg: EvalConfig, desc: dict):
     else:
         from anyview.train import load_policy
 
-        policy = load_policy(cfg.checkpoint, use_ema=cfg.use_ema)
+        policy = load_policy(cfg.checkpoint, use_ema=cfg.use_ema, sampler=cfg.sampler, inference_steps=cfg.inference_steps)
     return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise)
 
 
@@ -87,6 +89,17 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
         raise BadConfigError(f"--videos must be >= 0, got {cfg.videos}")
     if not np.isfinite(cfg.calib_noise) or cfg.calib_noise < 0:
         raise BadConfigError(f"--calib-noise must be a finite number >= 0, got {cfg.calib_noise}")
+    if cfg.sampler is not None or cfg.inference_steps is not None:
+        if cfg.checkpoint in REFERENCE_AGENTS:
+            raise BadConfigError(f"--sampler / --inference-steps apply to trained policies, not {cfg.checkpoint}")
+        flow = desc["policy"] in ("fp", "cal_fp")
+        valid = ("euler",) if flow else ("ddim", "ddpm")
+        if desc["policy"] not in ("dp", "cal_dp", "fp", "cal_fp", "dp3", "stn_dp"):
+            raise BadConfigError(f"--sampler / --inference-steps apply to diffusion and flow policies, not {desc['policy']}")
+        if cfg.sampler is not None and cfg.sampler not in valid:
+            raise BadConfigError(f"--sampler {cfg.sampler} does not fit a {desc['policy']} policy; valid: {', '.join(valid)}")
+        if cfg.inference_steps is not None and cfg.inference_steps < 1:
+            raise BadConfigError(f"--inference-steps must be >= 1, got {cfg.inference_steps}")
     if cfg.checkpoint not in REFERENCE_AGENTS and cfg.n_action_steps > desc["horizon"]:
         raise BadConfigError(f"--n-action-steps {cfg.n_action_steps} exceeds the policy's horizon of {desc['horizon']}")
     data = desc["data"]
@@ -190,6 +203,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "n_views": cfg.n_views if cfg.protocol == "multi-view" else None,
         "calib_noise": cfg.calib_noise,
         "n_action_steps": cfg.n_action_steps,
+        "sampler": cfg.sampler,  # None: the policy's trained setting
+        "inference_steps": cfg.inference_steps,
         "image_size": desc["image_size"],
         "seeds": [s.seed for s in specs],
         "anyview_version": anyview.__version__,
