@@ -1,0 +1,102 @@
+"""``anyview benchmark``: a suite of the paper's experiments, generate -> train -> evaluate -> report.
+
+The suites and scales are in :mod:`anyview.benchmark.suites`, the jobs in
+:mod:`anyview.benchmark.jobs`, the report in :mod:`anyview.benchmark.report`. A benchmark folder
+may hold several suites (and scales); ``suites.json`` remembers what was asked of each, so that
+results.md always shows all of them, and jobs they share run once.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from anyview.benchmark.jobs import Job, closure, run_job
+from anyview.benchmark.report import write_report
+from anyview.benchmark.suites import SCALES, SUITES, Table, build_suite
+from anyview.errors import BadConfigError
+
+__all__ = ["SCALES", "SUITES", "build_suite", "run_benchmark", "run_cli"]
+
+
+def _union(a: list[str] | None, b: list[str] | None) -> list[str] | None:
+    if a is None or b is None:
+        return None  # one of the runs asked for the suite's defaults: show all of them
+    return a + [x for x in b if x not in a]
+
+
+def _registry(root: Path) -> dict:
+    p = root / "suites.json"
+    if not p.exists():
+        return {}
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError:
+        raise BadConfigError(f"{p} is not valid JSON; delete it to start the report afresh") from None
+
+
+def _tables_of_registry(reg: dict, workers: int) -> dict[str, tuple[dict, list[Table]]]:
+    out = {}
+    for key, args in reg.items():
+        if args["scale"] in SCALES and args["suite"] in SUITES:
+            out[key] = (args, build_suite(args["suite"], args["scale"], args.get("tasks"), args.get("methods"), workers))
+    return out
+
+
+def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | None = None, methods: list[str] | None = None,
+                  workers: int = 2, dry_run: bool = False, report_only: bool = False, progress: bool = True) -> dict:  # fmt: skip
+    """Run what suite ``suite`` still needs and rewrite the report; returns what ran."""
+    if workers < 1:
+        raise BadConfigError(f"--workers must be >= 1, got {workers}")
+    root = Path(out)
+    tables = build_suite(suite, scale, tasks, methods, workers)  # refuses unknown names before anything is written
+    jobs = closure([c.job for t in tables for c in t.cells])
+    if dry_run:
+        todo = [j for j in jobs if not j.done(root)]
+        for j in todo:
+            print(j.command(root))
+        return {"todo": len(todo), "jobs": len(jobs), "ran": []}
+    root.mkdir(parents=True, exist_ok=True)
+    reg = _registry(root)
+    key = f"{suite}:{scale}"
+    prev = reg.get(key)
+    reg[key] = {"suite": suite, "scale": scale,
+                "tasks": _union(prev["tasks"], tasks) if prev else tasks,
+                "methods": _union(prev["methods"], methods) if prev else methods}  # fmt: skip
+    tmp = root / "suites.json.tmp"
+    tmp.write_text(json.dumps(reg, indent=2))
+    tmp.replace(root / "suites.json")
+
+    def report() -> None:
+        write_report(root, _tables_of_registry(reg, workers))
+
+    ran: list[dict] = []
+    todo: list[Job] = [] if report_only else [j for j in jobs if not j.done(root)]
+    if todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc=f"benchmark {suite}", unit="job", disable=not progress)
+        try:
+            for i, j in enumerate(todo, 1):
+                bar.set_postfix_str(f"{j.kind} {j.name}")
+                bar.write(f"[{i}/{len(todo)}] {j.kind} {j.name}: {j.command(root)}\n    log: {j.log(root)}")
+                ran.append(run_job(j, root))
+                bar.update()
+                report()  # partial results are readable while the rest runs
+        finally:
+            bar.close()
+    report()
+    return {"todo": len(todo), "jobs": len(jobs), "ran": ran, "results": str(root / "results.md")}
+
+
+def run_cli(args) -> int:
+    def split(s: str | None) -> list[str] | None:
+        return [x.strip() for x in s.split(",") if x.strip()] if s else None
+
+    r = run_benchmark(args.suite, args.scale, args.out, split(args.tasks), split(args.methods), args.workers,
+                      dry_run=args.dry_run, report_only=args.report_only)  # fmt: skip
+    if args.dry_run:
+        print(f"# {r['todo']} of {r['jobs']} jobs to run", flush=True)
+        return 0
+    print(f"benchmark {args.suite}: ran {len(r['ran'])} of {r['jobs']} jobs ({r['jobs'] - r['todo']} reused); wrote {r['results']}")
+    return 0

@@ -1,0 +1,225 @@
+"""results.md, results.csv and plots from what the benchmark folder holds.
+
+Only finished evaluations are read; a cell not run yet shows "—". Every number links to its
+eval_info.json, and results.csv gives each cell's chain of commands (generate, train, eval) with
+the training time measured around the training commands.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+from anyview.benchmark.jobs import Job
+from anyview.benchmark.suites import ABBREV, Table
+
+
+def _chain(job: Job) -> list[Job]:
+    """The jobs behind ``job``, dependencies first."""
+    out: list[Job] = []
+    for d in job.deps:
+        for j in _chain(d):
+            if j not in out:
+                out.append(j)
+    return [*out, job]
+
+
+def _train_seconds(job: Job, root: Path) -> float | None:
+    """Wall time of every training behind an evaluation (a Cal. DP's stage 1 included)."""
+    total = 0.0
+    for j in _chain(job):
+        if j.kind == "train":
+            s = j.status(root) or {}
+            if "wall_s" not in s:
+                return None
+            total += float(s["wall_s"])
+    return total
+
+
+def cell_result(job: Job, root: Path) -> dict | None:
+    if not job.done(root):
+        return None
+    info = json.loads((job.path(root) / "eval_info.json").read_text())
+    a = info["aggregated"]
+    return {"pc_success": a["pc_success"], "n_success": a["n_success"], "n_episodes": a["n_episodes"],
+            "ci95_low": a["ci95_low"], "ci95_high": a["ci95_high"], "eval_s": a.get("eval_s"),
+            "seed_first": info["seeds"][0], "seed_last": info["seeds"][-1],
+            "train_s": _train_seconds(job, root), "eval_info": str(job.path(root) / "eval_info.json")}  # fmt: skip
+
+
+def _fmt_cell(r: dict | None, paper: float | None, rel: str) -> str:
+    p = f" · paper {paper:g}%" if paper is not None else ""
+    if r is None:
+        return f"—{p}"
+    return f"[{r['pc_success']:.0f}% ({r['ci95_low']:.0f}–{r['ci95_high']:.0f})]({rel}){p}"
+
+
+def _col_label(c: str) -> str:
+    return f"{ABBREV[c]} ({c})" if c in ABBREV else c
+
+
+def table_markdown(t: Table, root: Path) -> str:
+    lines = [f"### {t.title}", ""]
+    if t.note:
+        lines += [t.note, ""]
+    lines.append("| | " + " | ".join(_col_label(c) for c in t.cols) + " |")
+    lines.append("|---" * (len(t.cols) + 1) + "|")
+    by = {(c.row, c.col): c for c in t.cells}
+    for r in t.rows:
+        row = []
+        for c in t.cols:
+            cell = by.get((r, c))
+            if cell is None:
+                row.append("")
+                continue
+            rel = os.path.relpath(cell.job.path(root) / "eval_info.json", root)
+            row.append(_fmt_cell(cell_result(cell.job, root), t.paper.get((r, c)), rel))
+        lines.append(f"| {r} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def csv_rows(suite: str, tables: list[Table], root: Path) -> list[dict]:
+    rows = []
+    for i, t in enumerate(tables):
+        for c in t.cells:
+            r = cell_result(c.job, root) or {}
+            chain = _chain(c.job)
+            rows.append({
+                "suite": suite, "table": i, "row": c.row, "col": c.col, **{f"cfg_{k}": v for k, v in c.fields.items()},
+                "pc_success": r.get("pc_success"), "n_success": r.get("n_success"), "n_episodes": r.get("n_episodes"),
+                "ci95_low": r.get("ci95_low"), "ci95_high": r.get("ci95_high"), "paper_pc_success": t.paper.get((c.row, c.col)),
+                "seeds": f"{r['seed_first']}-{r['seed_last']}" if r else None, "train_s": r.get("train_s"), "eval_s": r.get("eval_s"),
+                "eval_info": r.get("eval_info"), "commands": " && ".join(j.command(root) for j in chain),
+            })  # fmt: skip
+    return rows
+
+
+def plot_table(t: Table, root: Path, path: Path) -> Path | None:
+    """Grouped success bars with 95% intervals (paper values as open diamonds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    by = {(c.row, c.col): cell_result(c.job, root) for c in t.cells}
+    if not any(by.values()):
+        return None
+    n_rows, n_cols = len(t.rows), len(t.cols)
+    width = 0.8 / max(1, n_rows)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.2 * n_cols * max(1, n_rows) * 0.5 + 2), 3.6))
+    x = np.arange(n_cols)
+    for i, r in enumerate(t.rows):
+        pos = x - 0.4 + width * (i + 0.5)
+        vals = [by.get((r, c)) for c in t.cols]
+        h = [v["pc_success"] if v else np.nan for v in vals]
+        err = np.array([[v["pc_success"] - v["ci95_low"], v["ci95_high"] - v["pc_success"]] if v else [0, 0] for v in vals]).T
+        bars = ax.bar(pos, h, width, yerr=err, capsize=2, label=r)
+        paper = [t.paper.get((r, c), np.nan) for c in t.cols]
+        if not all(np.isnan(paper)):
+            ax.plot(pos, paper, "D", mfc="none", color=bars.patches[0].get_facecolor(), ms=5)
+    ax.set_xticks(x, [ABBREV.get(c, c) for c in t.cols])
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(t.title if len(t.title) < 80 else t.title[:77] + "...", fontsize=9)
+    ax.legend(fontsize=7, ncol=min(3, n_rows))
+    if t.paper:
+        ax.text(0.99, 0.97, "bars: ours, 95% CI; ◇: paper", transform=ax.transAxes, ha="right", va="top", fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_data_size(t: Table, root: Path, path: Path) -> Path | None:
+    """Success (with 95% intervals) and training time against the number of training episodes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by = {(c.row, c.col): (cell_result(c.job, root), c) for c in t.cells}
+    if not any(v[0] for v in by.values()):
+        return None
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 3.2))
+    for r in t.rows:
+        pts = [(int(c), v) for c in t.cols if (v := by[(r, c)][0])]
+        if not pts:
+            continue
+        n = [p[0] for p in pts]
+        s = [p[1]["pc_success"] for p in pts]
+        lo = [p[1]["pc_success"] - p[1]["ci95_low"] for p in pts]
+        hi = [p[1]["ci95_high"] - p[1]["pc_success"] for p in pts]
+        a1.errorbar(n, s, yerr=[lo, hi], marker="o", capsize=3, label=r)
+        tm = [(p[0], p[1]["train_s"] / 60) for p in pts if p[1]["train_s"] is not None]
+        if tm:
+            a2.plot([q[0] for q in tm], [q[1] for q in tm], marker="o", label=r)
+    a1.set(xlabel="training episodes", ylabel="success (%)", ylim=(0, 100))
+    a2.set(xlabel="training episodes", ylabel="training time (min)")
+    a1.legend(fontsize=8)
+    a2.legend(fontsize=8)
+    fig.suptitle(t.title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _machine() -> str:
+    import torch
+
+    dev = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{platform.platform()}, {os.cpu_count()} CPU cores, {dev}, torch {torch.__version__}"
+
+
+def write_report(root: Path, suites: dict[str, tuple[dict, list[Table]]]) -> tuple[Path, Path]:
+    """``suites``: key -> (the arguments a suite was run with, its tables). Rewrites results.md/csv."""
+    from anyview import __version__
+
+    md = [
+        "# anyview benchmark results",
+        "",
+        f"Written {time.strftime('%Y-%m-%d %H:%M')} by anyview {__version__} on {_machine()}.",
+        "Each cell: success rate over closed-loop evaluation episodes, with its 95% Wilson interval, linked to",
+        "its `eval_info.json`; `paper` is the paper's number for the same cell (our tasks are re-implementations:",
+        "compare ratios, not values). `results.csv` lists each cell's commands and training time;",
+        "`commands.sh` every command in the order it ran.",
+        "",
+    ]
+    rows: list[dict] = []
+    for args, tables in suites.values():
+        name = args["suite"]
+        cmd = f"anyview benchmark --suite {name} --scale {args['scale']} --out {root}"
+        if args.get("tasks"):
+            cmd += f" --tasks {','.join(args['tasks'])}"
+        if args.get("methods"):
+            cmd += f" --methods {','.join(args['methods'])}"
+        done = sum(cell_result(c.job, root) is not None for t in tables for c in t.cells)
+        total = sum(len(t.cells) for t in tables)
+        md += [f"## Suite `{name}` ({args['scale']} scale)", "", f"`{cmd}` — {done} of {total} cells done.", ""]
+        for i, t in enumerate(tables):
+            md += [table_markdown(t, root), ""]
+            plot = root / "plots" / f"{name}_{args['scale']}_{i}.png"
+            made = plot_data_size(t, root, plot) if name == "data_size" else plot_table(t, root, plot)
+            if made:
+                md += [f"![{t.title}]({os.path.relpath(made, root)})", ""]
+            times = [r["train_s"] for c in t.cells if (r := cell_result(c.job, root)) and r["train_s"] is not None]
+            if times:
+                md += [f"Training time per cell (all stages): {min(times) / 60:.1f}–{max(times) / 60:.1f} min.", ""]
+        rows += csv_rows(name, tables, root)
+    md_path, csv_path = root / "results.md", root / "results.csv"
+    md_path.write_text("\n".join(md))
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(csv_path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    return md_path, csv_path

@@ -1,0 +1,307 @@
+"""The paper's experiments as suites of jobs: which stores, which runs, which evaluations, and the
+table each evaluation fills.
+
+A suite is a function of the scale and of the tasks / methods asked for; it returns tables whose
+cells each name one evaluation job. Jobs that two cells (or two suites) need are the same object
+up to their hash, so DP's run in ``table2`` is Cal. DP's stage 1 there and the training-noise-free
+Cal. DP of ``calib_noise`` is ``table2``'s Cal. DP.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from anyview.benchmark.jobs import Job, make_job
+from anyview.errors import BadConfigError, UnknownNameError
+
+PAPER_TASKS = ("pick_cube", "pull_drawer", "classify_fruits", "push_stick", "arrange_bottle", "plan_path", "strike_ball", "insert_stick")
+ABBREV = dict(zip(PAPER_TASKS, ("P.C.", "P.D.", "C.F.", "P.S.", "A.B.", "P.P.", "S.B.", "I.S."), strict=True))
+LABEL = {"bct": "BC-T", "act": "ACT", "dp": "DP", "fp": "FP", "dp3": "DP3", "cal_dp": "Cal. DP", "cal_fp": "Cal. FP",
+         "stn_dp": "STN + DP", "stn_bct": "STN + BC-T"}  # fmt: skip
+METHODS = tuple(LABEL)
+CAL_BASE = {"cal_dp": "dp", "cal_fp": "fp"}
+
+
+@dataclass(frozen=True)
+class Scale:
+    name: str
+    preset: str  # configs/<preset>.yaml
+    image_size: int
+    train_episodes: int
+    eval_episodes: int
+    data_sizes: tuple[int, ...]  # the data_size suite's store sizes
+    train_overrides: tuple[str, ...] = ()  # added to every training
+    # Per method, added to its training (the cpu scale shortens the slow baselines).
+    method_overrides: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    data_seed: int = 0
+    eval_seed: int = 100_000
+    videos: int = 2  # per evaluation; not part of any hash
+
+
+SCALES = {
+    # 100 episodes, 64 px, the small CNN: DP + Cal. DP on one task in about 25 minutes on 2 cores.
+    # ACT and DP3 train 4-6x slower per sample (docs/benchmarks.md), so they get 50 epochs, not 200.
+    "cpu": Scale("cpu", "cpu", 64, 100, 50, (25, 50, 100), method_overrides={"act": ("epochs=50",), "dp3": ("epochs=50",)}),
+    # The paper: 300 episodes per task (Table 2), 256 px, ResNet-18, 1,200 + 200 epochs.
+    "paper": Scale("paper", "paper", 256, 300, 50, (50, 100, 200, 300)),
+}
+
+
+@dataclass
+class Cell:
+    row: str
+    col: str
+    job: Job  # the evaluation
+    fields: dict  # what the cell varies, for results.csv (task, method, ...)
+
+
+@dataclass
+class Table:
+    title: str
+    rows: list[str]
+    cols: list[str]
+    cells: list[Cell]
+    paper: dict[tuple[str, str], float] = field(default_factory=dict)  # the paper's numbers, where it has them
+    note: str = ""
+
+
+# ----------------------------------------------------------------------------- the paper's numbers
+def _grid(rows, cols, values) -> dict[tuple[str, str], float]:
+    return {(r, c): v for r, vals in zip(rows, values, strict=True) for c, v in zip(cols, vals, strict=True) if v is not None}
+
+
+_T2_ROWS = ("BC-T", "ACT", "DP", "FP", "DP3", "Cal. DP")
+PAPER_TABLE2 = _grid(_T2_ROWS, PAPER_TASKS, [
+    (0, 0, 18, 26, 6, 0, 6, 2), (14, 4, 8, 10, 0, 4, 2, 0), (46, 54, 32, 60, 52, 14, 20, 16),
+    (36, 44, 40, 54, 54, 12, 24, 8), (54, 22, 56, 66, 42, 2, 40, 0), (64, 58, 52, 80, 74, 42, 28, 22),
+])  # fmt: skip
+PAPER_TABLE12 = _grid(("BC-T", "DP", "DP3", "Cal. DP"), PAPER_TASKS, [
+    (0, 8, 28, 44, 16, 0, 6, 0), (52, 80, 46, 76, 62, 22, 32, 16), (62, 36, 68, 74, 48, 4, 48, 0),
+    (68, 74, 66, 92, 80, 34, 36, 16),
+])  # fmt: skip
+_T3_ROWS = ("from scratch", "without freezing", "random input", "Cal. DP")
+PAPER_TABLE3 = _grid(_T3_ROWS, ("pull_drawer", "push_stick", "arrange_bottle"), [(30, 58, 52), (44, 70, 60), (48, 74, 68), (58, 80, 74)])
+PAPER_TABLE8 = _grid(("1e-4", "5e-4", "8e-4"), ("pick_cube", "classify_fruits", "push_stick"), [(12, 20, 60), (46, 32, 40), (52, 30, 24)])
+_NOISE_TASKS = ("push_stick", "classify_fruits", "arrange_bottle")
+PAPER_TABLES_9_11 = {
+    0.0: _grid(("0", "0.05", "0.1", "0.2", "0.5"), _NOISE_TASKS, [(80, 52, 74), (66, 24, 48), (52, 2, 32), (16, 0, 0), (0, 0, 0)]),
+    0.01: _grid(("0", "0.05", "0.1", "0.2", "0.5"), _NOISE_TASKS, [(78, 54, 66), (78, 48, 66), (66, 40, 64), (60, 28, 58), (16, 0, 30)]),
+    0.1: _grid(("0", "0.05", "0.1", "0.2", "0.5"), _NOISE_TASKS, [(72, 44, 64), (None, None, None), (75, 44, 62), (72, 40, 60), (52, 18, 32)]),
+}
+_SPACES = ("y0.5", "y1", "y2")
+PAPER_TABLE4 = _grid(("pick_cube DP", "pick_cube Cal. DP", "classify_fruits DP"), _SPACES, [(70, 46, 24), (86, 64, 32), (48, 32, 20)])
+PAPER_TABLES_6_7 = {  # pick_cube, rows: training space, columns: test space
+    "dp": _grid(_SPACES, _SPACES, [(70, 54, 42), (48, 46, 34), (28, 30, 24)]),
+    "cal_dp": _grid(_SPACES, _SPACES, [(86, 70, 50), (68, 64, 44), (30, 26, 32)]),
+}
+
+
+# ----------------------------------------------------------------------------- job builder
+class Builder:
+    """Makes the jobs of one scale; equal configurations give equal jobs (by hash)."""
+
+    def __init__(self, scale: Scale, workers: int = 2) -> None:
+        self.scale = scale
+        self.workers = workers
+
+    def dataset(self, task: str, episodes: int | None = None, view_space: str = "default", canonical: bool = False) -> Job:
+        s = self.scale
+        cfg = {"task": task, "episodes": episodes or s.train_episodes, "seed": s.data_seed, "image_size": s.image_size,
+               "view_space": view_space, "canonical": canonical}  # fmt: skip
+        return make_job("generate", task, cfg, run_args=("--workers", str(self.workers)))
+
+    def train(self, method: str, data: Job, overrides: tuple[str, ...] = (), stage2: tuple[str, ...] = ()) -> Job:
+        """``overrides`` apply to every stage; ``stage2`` only to a calibration policy's stage 2
+        (its stage 1 is then the plain DP / FP run with ``overrides``, shared with that method)."""
+        s = self.scale
+        common = (*s.train_overrides, *overrides)
+        init: tuple[Job, ...] = ()
+        if method in CAL_BASE and "policy.cal_mode=from_scratch" not in stage2:
+            init = (self.train(CAL_BASE[method], data, overrides),)
+        ov = (*common, *s.method_overrides.get(method, ()), *stage2)
+        cfg = {"policy": method, "preset": s.preset, "overrides": list(ov)}
+        return make_job("train", f"{method}-{data.config['task']}", cfg, (data, *init))
+
+    def eval(self, run: Job, protocol: str = "free-view", calib_noise: float = 0.0, view_space: str | None = None,
+             sampler: str | None = None, inference_steps: int | None = None, n_views: int = 5) -> Job:  # fmt: skip
+        s = self.scale
+        task = run.deps[0].config["task"]
+        cfg = {"task": task, "episodes": s.eval_episodes, "seed": s.eval_seed, "protocol": protocol,
+               "n_views": n_views if protocol == "multi-view" else None, "calib_noise": float(calib_noise),
+               "view_space": view_space, "sampler": sampler, "inference_steps": inference_steps}  # fmt: skip
+        return make_job("eval", f"{run.config['policy']}-{task}", cfg, (run,),
+                        run_args=("--workers", str(self.workers), "--videos", str(s.videos)))  # fmt: skip
+
+    def method_run(self, method: str, task: str, **data_kw) -> Job:
+        data = self.dataset(task, canonical=method.startswith("stn_"), **data_kw)
+        return self.train(method, data)
+
+
+# ----------------------------------------------------------------------------- suites
+def _methods_table(b: Builder, tasks, methods, protocol: str, paper: dict, title: str) -> Table:
+    cells = [Cell(LABEL[m], t, b.eval(b.method_run(m, t), protocol=protocol), {"task": t, "method": m})
+             for m in methods for t in tasks]  # fmt: skip
+    return Table(title, [LABEL[m] for m in methods], list(tasks), cells, paper)
+
+
+def table2(b: Builder, tasks, methods) -> list[Table]:
+    return [_methods_table(b, tasks, methods, "free-view", PAPER_TABLE2,
+                           f"Table 2: free-view free-object, {b.scale.train_episodes} training episodes, {b.scale.eval_episodes} test episodes")]  # fmt: skip
+
+
+def multi_view(b: Builder, tasks, methods) -> list[Table]:
+    return [_methods_table(b, tasks, methods, "multi-view", PAPER_TABLE12,
+                           f"Table 12: multi-view stable-object (5 fixed viewpoints), {b.scale.train_episodes} training episodes")]  # fmt: skip
+
+
+STRUCTURE_VARIANTS = {  # --methods name (policy.cal_mode) -> row label
+    "from_scratch": "from scratch", "no_freeze": "without freezing", "random_input": "random input", "standard": "Cal. DP",
+}  # fmt: skip
+
+
+def structure(b: Builder, tasks, methods) -> list[Table]:
+    modes = [m for m in STRUCTURE_VARIANTS if methods is None or m in methods]
+    cells = []
+    for mode in modes:
+        stage2 = () if mode == "standard" else (f"policy.cal_mode={mode}",)
+        for t in tasks:
+            run = b.train("cal_dp", b.dataset(t), stage2=stage2)
+            cells.append(Cell(STRUCTURE_VARIANTS[mode], t, b.eval(run), {"task": t, "method": "cal_dp", "cal_mode": mode}))
+    rows = [STRUCTURE_VARIANTS[m] for m in modes]
+    return [Table("Table 3: calibration-network structure ablation", rows, list(tasks), cells, PAPER_TABLE3)]
+
+
+def view_space(b: Builder, tasks, methods) -> list[Table]:
+    diag, tables = [], []
+    for t in tasks:
+        for m in methods:
+            runs = {sp: b.train(m, b.dataset(t, view_space=sp)) for sp in _SPACES}
+            cells = []
+            for tr in _SPACES:
+                for te in _SPACES:
+                    job = b.eval(runs[tr], view_space=te)
+                    cells.append(Cell(tr, te, job, {"task": t, "method": m, "train_space": tr, "test_space": te}))
+                    if tr == te:
+                        diag.append(Cell(f"{t} {LABEL[m]}", te, job, {"task": t, "method": m, "train_space": tr, "test_space": te}))
+            paper = PAPER_TABLES_6_7.get(m, {}) if t == "pick_cube" else {}
+            tables.append(Table(f"Tables 6-7: {t}, {LABEL[m]}: rows train space, columns test space", list(_SPACES),
+                                list(_SPACES), cells, paper))  # fmt: skip
+    rows = [f"{t} {LABEL[m]}" for t in tasks for m in methods]
+    head = Table("Table 4: observation space (trained and tested in the same space)", rows, list(_SPACES), diag, PAPER_TABLE4,
+                 note="Spaces: the paper camera box with x and z kept and |y| <= 0.5, 1, 2 m.")  # fmt: skip
+    return [head, *tables]
+
+
+def data_size(b: Builder, tasks, methods) -> list[Table]:
+    sizes = [str(n) for n in b.scale.data_sizes]
+    tables = []
+    for t in tasks:
+        cells = [Cell(LABEL[m], n, b.eval(b.train(m, b.dataset(t, episodes=int(n)))), {"task": t, "method": m, "episodes": int(n)})
+                 for m in methods for n in sizes]  # fmt: skip
+        tables.append(Table(f"Figure 6: {t}, success against training episodes", [LABEL[m] for m in methods], sizes, cells))
+    return tables
+
+
+LRS = ("1e-4", "5e-4", "8e-4")
+
+
+def lr(b: Builder, tasks, methods) -> list[Table]:
+    cells = [Cell(x, t, b.eval(b.train("dp", b.dataset(t), overrides=(f"lr={x}",))), {"task": t, "method": "dp", "lr": float(x)})
+             for x in LRS for t in tasks]  # fmt: skip
+    return [Table("Table 8: learning rate, DP", list(LRS), list(tasks), cells, PAPER_TABLE8)]
+
+
+TRAIN_NOISE = (0.0, 0.01, 0.1)
+TEST_NOISE = ("0", "0.05", "0.1", "0.2", "0.5")
+
+
+def calib_noise(b: Builder, tasks, methods) -> list[Table]:
+    tables = []
+    for i, tr in enumerate(TRAIN_NOISE):
+        stage2 = (f"policy.calib_noise={tr}",) if tr else ()
+        cells = []
+        for t in tasks:
+            run = b.train("cal_dp", b.dataset(t), stage2=stage2)
+            for te in TEST_NOISE:
+                cells.append(Cell(te, t, b.eval(run, calib_noise=float(te)),
+                                  {"task": t, "method": "cal_dp", "train_noise": tr, "test_noise": float(te)}))  # fmt: skip
+        title = f"Table {9 + i}: Cal. DP, stage-2 training noise sigma = {tr}; rows: test noise sigma"
+        tables.append(Table(title, list(TEST_NOISE), list(tasks), cells, PAPER_TABLES_9_11[tr]))
+    return tables
+
+
+SAMPLER_ROWS = {  # row label -> (method, sampler, inference steps)
+    "DP, DDPM-100": ("dp", "ddpm", None), "DP, DDIM-10": ("dp", "ddim", 10),
+    "Cal. DP, DDPM-100": ("cal_dp", "ddpm", None), "Cal. DP, DDIM-10": ("cal_dp", "ddim", 10),
+    "FP, Euler-10": ("fp", "euler", 10), "Cal. FP, Euler-10": ("cal_fp", "euler", 10),
+}  # fmt: skip
+
+
+def sampler(b: Builder, tasks, methods) -> list[Table]:
+    rows = [r for r, (m, _, _) in SAMPLER_ROWS.items() if methods is None or m in methods]
+    cells = []
+    for r in rows:
+        m, smp, steps = SAMPLER_ROWS[r]
+        for t in tasks:
+            job = b.eval(b.method_run(m, t), sampler=smp, inference_steps=steps)
+            cells.append(Cell(r, t, job, {"task": t, "method": m, "sampler": smp, "inference_steps": steps}))
+    return [Table("Samplers: DDPM / DDIM for the diffusion policies, Euler for the flow policies", rows, list(tasks), cells)]
+
+
+@dataclass(frozen=True)
+class Suite:
+    build: Callable[..., list[Table]]
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...] | None  # None: the suite has fixed rows (filtered by --methods on row names)
+    doc: str
+
+
+SUITES = {
+    "table2": Suite(table2, PAPER_TASKS, ("bct", "act", "dp", "fp", "dp3", "cal_dp"), "methods x tasks, free-view free-object (Table 2)"),
+    "structure": Suite(structure, ("pull_drawer", "push_stick", "arrange_bottle"), None, "Cal. DP structure ablation (Table 3)"),
+    "view_space": Suite(view_space, ("pick_cube", "classify_fruits"), ("dp", "cal_dp"), "observation-space ablation and train/test mismatch (Tables 4, 6, 7)"),
+    "data_size": Suite(data_size, ("pick_cube",), ("dp", "cal_dp"), "success and training time against the number of episodes (Figure 6)"),
+    "lr": Suite(lr, ("pick_cube", "classify_fruits", "push_stick"), None, "DP learning rate (Table 8)"),
+    "calib_noise": Suite(calib_noise, _NOISE_TASKS, None, "calibration noise in stage-2 training and at test (Tables 9-11)"),
+    "sampler": Suite(sampler, ("pick_cube",), None, "DDPM, DDIM and Euler sampling for DP / Cal. DP / FP / Cal. FP"),
+    "multi_view": Suite(multi_view, PAPER_TASKS, ("bct", "dp", "dp3", "cal_dp"), "multi-view stable-object (Table 12)"),
+}  # fmt: skip
+
+
+def build_suite(name: str, scale: str | Scale, tasks: list[str] | None = None, methods: list[str] | None = None,
+                workers: int = 2) -> list[Table]:  # fmt: skip
+    """The tables of suite ``name``; ``tasks`` / ``methods`` restrict (or, for tasks, extend) its defaults."""
+    from anyview.sim.tasks import TASKS
+
+    if name not in SUITES:
+        raise UnknownNameError("suite", name, SUITES)
+    if isinstance(scale, str):
+        if scale not in SCALES:
+            raise UnknownNameError("scale", scale, SCALES)
+        scale = SCALES[scale]
+    suite = SUITES[name]
+    for t in tasks or ():
+        if t not in TASKS:
+            raise UnknownNameError("task", t, TASKS)
+    if methods is not None and suite.methods is not None:
+        for m in methods:
+            if m not in METHODS:
+                raise UnknownNameError("method", m, METHODS)
+    elif methods is not None:
+        rows = _fixed_rows(name)
+        if not rows:
+            raise BadConfigError(f"suite {name} has fixed rows; it takes no --methods")
+        bad = [m for m in methods if m not in rows]
+        if bad:
+            raise BadConfigError(f"suite {name} has rows {', '.join(rows)}; --methods {', '.join(bad)} is none of them")
+    chosen_methods = list(methods) if methods is not None else (list(suite.methods) if suite.methods else None)
+    return suite.build(Builder(scale, workers), list(tasks or suite.tasks), chosen_methods)
+
+
+def _fixed_rows(name: str) -> list[str]:
+    if name == "structure":
+        return list(STRUCTURE_VARIANTS)  # cal_mode names
+    if name == "sampler":
+        return sorted({m for m, _, _ in SAMPLER_ROWS.values()})
+    return []

@@ -1,0 +1,107 @@
+"""`anyview benchmark`: suites as hashed jobs shared between suites, a tiny end-to-end run whose
+report links every number to its eval_info.json, reuse on rerun, resume after a lost job, and
+refusals."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import subprocess
+import sys
+
+import pytest
+
+from anyview.benchmark import run_benchmark
+from anyview.benchmark.jobs import JobFailedError, closure
+from anyview.benchmark.suites import SCALES, Builder, Scale, build_suite
+from anyview.errors import AnyviewError
+
+TINY_TRAIN = (
+    "max_steps=2", "batch_size=8", "epochs=1", "stage2_epochs=1", "warmup_steps=1", "log_every=1", "val_fraction=0.0",
+    "threads=1", "policy.image_size=32", "policy.encoder_dim=16", "policy.state_embed_dim=16", "policy.down_dims=[16,32,64]",
+    "policy.diffusion_step_embed_dim=16", "policy.n_groups=4", "policy.num_inference_steps=2", "policy.n_obs=2",
+)  # fmt: skip
+TINY = Scale("tiny", "cpu", 32, 2, 2, (1, 2), train_overrides=TINY_TRAIN, videos=0)
+
+
+@pytest.fixture()
+def tiny(monkeypatch):
+    monkeypatch.setitem(SCALES, "tiny", TINY)
+    return "tiny"
+
+
+def test_hashes_ignore_how_jobs_run_and_suites_share_jobs():
+    a, b = Builder(SCALES["cpu"], workers=1), Builder(SCALES["cpu"], workers=4)
+    assert a.dataset("pick_cube").hash == b.dataset("pick_cube").hash
+    assert a.dataset("pick_cube").hash != a.dataset("pick_cube", episodes=50).hash
+    t2 = closure([c.job for t in build_suite("table2", "cpu", ["pick_cube"], ["dp", "cal_dp"]) for c in t.cells])
+    noise = closure([c.job for t in build_suite("calib_noise", "cpu", ["pick_cube"]) for c in t.cells])
+    shared = {j.hash for j in t2} & {j.hash for j in noise}
+    # the store, DP (= Cal. DP's stage 1), Cal. DP without training noise, and its noise-free evaluation
+    assert len(shared) == 4
+    cal = next(j for j in t2 if j.kind == "train" and j.config["policy"] == "cal_dp")
+    assert [d.kind for d in cal.deps] == ["generate", "train"] and cal.deps[1].config["policy"] == "dp"
+    # the paper's Table 2 grid, all of it, with every baseline at the cpu scale
+    full = build_suite("table2", "cpu")
+    assert len(full[0].cells) == 6 * 8 and full[0].paper[("Cal. DP", "push_stick")] == 80
+
+
+def test_refusals(tiny, tmp_path):
+    for kw, msg in (
+        ({"suite": "nope"}, "unknown suite"), ({"scale": "huge"}, "unknown scale"),
+        ({"tasks": ["nope"]}, "unknown task"), ({"methods": ["nope"]}, "unknown method"),
+    ):  # fmt: skip
+        args = {"suite": "table2", "scale": "cpu", **kw}
+        with pytest.raises(AnyviewError, match=msg):
+            run_benchmark(args.pop("suite"), args.pop("scale"), tmp_path / "b", **args, progress=False)
+    with pytest.raises(AnyviewError, match="takes no --methods"):
+        run_benchmark("lr", "cpu", tmp_path / "b", methods=["dp"], progress=False)
+    assert not (tmp_path / "b").exists()
+    r = subprocess.run([sys.executable, "-m", "anyview", "benchmark", "--suite", "nope", "--out", str(tmp_path / "c")],
+                       capture_output=True, text=True, check=False)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "valid suites" in r.stderr
+
+
+def test_tiny_table2_end_to_end_reuse_and_resume(tiny, tmp_path):
+    root = tmp_path / "bench"
+    r = run_benchmark("table2", tiny, root, tasks=["lift_cube"], methods=["dp", "cal_dp"], workers=1, progress=False)
+    assert r["todo"] == 5 and [x["kind"] for x in r["ran"]] == ["generate", "train", "eval", "train", "eval"]
+    md = (root / "results.md").read_text()
+    links = re.findall(r"\]\((evals/[^)]+/eval_info\.json)\)", md)
+    assert len(links) == 2
+    for link in links:
+        info = json.loads((root / link).read_text())
+        assert info["aggregated"]["n_episodes"] == 2 and info["seeds"] == [100000, 100001]
+        shown = f"{info['aggregated']['pc_success']:.0f}%"
+        assert f"[{shown} (" in md
+    with open(root / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {x["row"] for x in rows} == {"DP", "Cal. DP"}
+    cal = next(x for x in rows if x["row"] == "Cal. DP")
+    assert "--init" in cal["commands"] and cal["commands"].count("anyview train") == 2
+    assert float(cal["train_s"]) > float(next(x for x in rows if x["row"] == "DP")["train_s"]) > 0
+    assert (root / "commands.sh").read_text().count("\n") == 5
+    assert list((root / "plots").glob("table2_tiny_0.png"))
+
+    again = run_benchmark("table2", tiny, root, tasks=["lift_cube"], methods=["dp", "cal_dp"], workers=1, progress=False)
+    assert again["todo"] == 0  # everything reused
+
+    # A lost evaluation (its marker gone, as after a crash) is redone, and only it.
+    markers = {p: json.loads(p.read_text()) for p in root.glob("jobs/*.json")}
+    ev = next(p for p, m in markers.items() if m["kind"] == "eval" and m["name"].startswith("cal_dp"))
+    ev.unlink()
+    resumed = run_benchmark("table2", tiny, root, tasks=["lift_cube"], methods=["dp", "cal_dp"], workers=1, progress=False)
+    assert [x["kind"] for x in resumed["ran"]] == ["eval"]
+
+    # Another suite in the same folder reuses the store, DP, Cal. DP and its noise-free evaluation.
+    dry = run_benchmark("calib_noise", tiny, root, tasks=["lift_cube"], workers=1, dry_run=True, progress=False)
+    assert dry["jobs"] == 20 and dry["todo"] == 16
+
+
+def test_a_failing_job_stops_with_its_log(monkeypatch, tmp_path):
+    monkeypatch.setitem(SCALES, "broken", Scale("broken", "cpu", 32, 2, 2, (1,), train_overrides=("policy.no_such_key=1",), videos=0))
+    with pytest.raises(JobFailedError, match=r"train dp-lift_cube failed \(exit 2\).*log: "):
+        run_benchmark("table2", "broken", tmp_path / "b", tasks=["lift_cube"], methods=["dp"], workers=1, progress=False)
+    status = {json.loads(p.read_text())["kind"]: json.loads(p.read_text())["status"] for p in (tmp_path / "b" / "jobs").glob("*.json")}
+    assert status == {"generate": "done", "train": "failed"}
