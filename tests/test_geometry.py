@@ -141,3 +141,16 @@ def test_depth_mm_encoding():
     assert mm.dtype == np.uint16
     assert mm.tolist() == [0, 0, 0, 0, 0, 1, 1234, 0]  # rint(1234.5) rounds to even
     np.testing.assert_allclose(geo.depth_from_mm(mm)[6], 1.234)
+
+
+def test_crop_resize_intrinsics_moves_every_projection_with_the_pixels():
+    intr = np.array([500.0, 480.0, 330.2, 241.7])
+    pts = np.column_stack([RNG.uniform(-0.3, 0.3, 50), RNG.uniform(-0.2, 0.2, 50), RNG.uniform(0.5, 2, 50)])
+    uv, _ = geo.project(pts, intr)
+    new = geo.crop_resize_intrinsics(intr, 80, 0, 480, 480, 64, 64)  # centre square of 640x480, to 64 px
+    uv2, _ = geo.project(pts, new)
+    np.testing.assert_allclose(uv2, (uv - [80, 0] + 0.5) * 64 / 480 - 0.5, atol=1e-9)
+    # The same fovy camera rendered at 64 and at 32 px: halving one gives the other exactly.
+    big, small = geo.intrinsics_from_fovy(45, 64, 64), geo.intrinsics_from_fovy(45, 32, 32)
+    np.testing.assert_allclose(geo.crop_resize_intrinsics(big, 0, 0, 64, 64, 32, 32), small, atol=1e-12)
+    np.testing.assert_allclose(geo.crop_resize_intrinsics(intr, 0, 0, 640, 480, 640, 480), intr)

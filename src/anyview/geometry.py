@@ -267,3 +267,21 @@ def depth_to_mm(depth_m: ArrayLike, max_m: float = 65.535) -> NDArray[np.uint16]
 
 def depth_from_mm(depth_mm: ArrayLike) -> NDArray[np.float32]:
     return np.asarray(depth_mm, dtype=np.float32) / np.float32(DEPTH_SCALE)
+
+
+# ---------------------------------------------------------------- image crops and resizes
+
+
+def crop_resize_intrinsics(
+    intrinsics: ArrayLike, x0: float, y0: float, crop_w: float, crop_h: float, out_w: int, out_h: int
+) -> Array:
+    """Intrinsics of the image made by cropping ``[x0, x0+crop_w) x [y0, y0+crop_h)`` out of
+    one and resizing the crop to ``out_w x out_h``.
+
+    Pixel centres sit at integer coordinates (as OpenCV's resize samples them), so a pixel
+    coordinate maps as ``u' = (u - x0 + 0.5) * out_w / crop_w - 0.5``: the principal point
+    moves by the crop, then scales about the crop's edge, not about its first pixel centre.
+    """
+    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    sx, sy = out_w / crop_w, out_h / crop_h
+    return np.array([fx * sx, fy * sy, (cx - x0 + 0.5) * sx - 0.5, (cy - y0 + 0.5) * sy - 0.5])
