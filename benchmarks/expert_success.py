@@ -14,15 +14,15 @@ import multiprocessing as mp
 import time
 from pathlib import Path
 
-import anyview  # noqa: F401
 import numpy as np
 from tqdm import tqdm
 
+import anyview  # noqa: F401
+
 
 def run_seeds(task: str, seeds: list[int]) -> list[dict]:
-    from anyview.sim.env import FreeViewEnv
-
     from anyview import geometry as geo
+    from anyview.sim.env import FreeViewEnv
 
     env = FreeViewEnv(task, image_size=96, images=False)
     out = []

@@ -14,9 +14,10 @@ import argparse
 import json
 from pathlib import Path
 
-import anyview  # noqa: F401
 import numpy as np
 import torch
+
+import anyview  # noqa: F401
 
 
 def heldout_error(checkpoint: str, batch: int = 64, seed: int = 0) -> dict:
@@ -56,7 +57,7 @@ def heldout_error(checkpoint: str, batch: int = 64, seed: int = 0) -> dict:
         qp = pred[..., 3:7] / np.linalg.norm(pred[..., 3:7], axis=-1, keepdims=True)
         dots = np.abs((qp * true[..., 3:7]).sum(-1)).clip(0, 1)
         ang.append(np.degrees(2 * np.arccos(dots)).mean(1))
-    cat = lambda xs: float(np.concatenate(xs).mean())  # noqa: E731
+    cat = lambda xs: float(np.concatenate(xs).mean())
     return {
         "checkpoint": str(checkpoint), "policy": pc.policy, "cal_fusion": pc.cal_fusion if "cal" in pc.policy else None,
         "train_step": ck.get("step"), "val_episodes": len(val), "windows": len(ds),

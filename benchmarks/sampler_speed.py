@@ -15,8 +15,9 @@ import os
 import time
 from pathlib import Path
 
-import anyview  # noqa: F401
 import torch
+
+import anyview  # noqa: F401
 
 TRAIN_TARGET = 300.0  # samples/s of the cpu preset (policies issue)
 

@@ -22,8 +22,9 @@ import sys
 import time
 from pathlib import Path
 
-import anyview  # noqa: F401  (headless GL before mujoco)
 import numpy as np
+
+import anyview  # noqa: F401  (headless GL before mujoco)
 
 
 def _env(size, settings=None, mesh_max_faces=2000):
@@ -113,8 +114,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
 
-    from anyview.sim.render import RenderSettings
     import mujoco
+
+    from anyview.sim.render import RenderSettings
 
     result = {
         "benchmark": "sim_speed",

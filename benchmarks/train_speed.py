@@ -15,10 +15,11 @@ import resource
 import time
 from pathlib import Path
 
-import anyview  # noqa: F401
 import numpy as np
 import torch
 import yaml
+
+import anyview  # noqa: F401
 
 
 def _calib():

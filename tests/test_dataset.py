@@ -155,7 +155,7 @@ def test_not_a_store(tmp_path):
 
 
 def test_cli_generate_info_view(tmp_path, store):
-    run = lambda *a: subprocess.run([sys.executable, "-m", "anyview", *a], capture_output=True, text=True, timeout=300)  # noqa: E731
+    run = lambda *a: subprocess.run([sys.executable, "-m", "anyview", *a], capture_output=True, text=True, timeout=300)
     r = run("info", str(store))
     assert r.returncode == 0 and "3 episodes" in r.stdout and "data/rgb" in r.stdout
     for name in ("ep.gif", "ep.mp4", "grid.png"):

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-import anyview  # noqa: F401  (sets the headless GL backend before mujoco is imported)
+import anyview
 from anyview.errors import AnyviewError
 
 NOT_YET: dict[str, str] = {}
@@ -145,6 +145,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         d["epochs"] = args.epochs
     if args.max_steps is not None:
         d["max_steps"] = args.max_steps
+    if getattr(args, "background_removal", None) is not None:
+        d.setdefault("policy", {})["background_removal"] = args.background_removal
     try:
         cfg = TrainConfig.from_dict(d)
     except (TypeError, ValueError) as e:
@@ -162,6 +164,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         n_views=args.n_views, calib_noise=args.calib_noise, view_space=args.view_space,
         n_action_steps=args.n_action_steps, workers=args.workers, videos=args.videos, image_size=args.image_size,
         use_ema=not args.no_ema, sampler=args.sampler, inference_steps=args.inference_steps,
+        estimator=_estimator(args),
     )  # fmt: skip
     info = evaluate(cfg, args.out)
     a = info["aggregated"]
@@ -171,6 +174,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
         f"in {a['eval_s']:.0f} s; wrote {args.out}/eval_info.json"
     )
     return 0
+
+
+def _estimator(args: argparse.Namespace) -> str | None:
+    if args.calib == "estimated" and not args.estimator:
+        raise AnyviewError("--calib estimated needs --estimator RUN (a run of `anyview train --policy calib_est`)")
+    if args.calib == "exact" and args.estimator:
+        raise AnyviewError("--estimator is used with --calib estimated")
+    return args.estimator
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -266,13 +277,18 @@ def build_parser() -> argparse.ArgumentParser:
         "cal_dp / cal_fp train in two stages (the plain policy, then the calibration network) unless --init "
         "gives a trained stage 1. Rerunning the same command resumes from the last checkpoint.",
     )
-    s.add_argument("--policy", required=True, help="dp | cal_dp | fp | cal_fp | bct | act | dp3 | stn_dp | stn_bct (stn_*: a store made with --canonical-view)")
+    s.add_argument("--policy", required=True, help="dp | cal_dp | fp | cal_fp | bct | act | dp3 | stn_dp | stn_bct (stn_*: a store made with --canonical-view) | "
+                   "calib_est (the calibration estimator for `anyview eval --estimator`)")  # fmt: skip
     s.add_argument("--dataset", required=True, help="a .zarr store from `anyview generate`")
     s.add_argument("--out", required=True, help="run folder (created; resumed if it holds checkpoints)")
     s.add_argument("--preset", default="cpu", help="configs/<preset>.yaml: cpu (default) or paper")
     s.add_argument("--init", help="cal_dp/cal_fp: a trained dp/fp run or checkpoint to start stage 2 from")
     s.add_argument("--epochs", type=int, help="epochs of stage 1 (or of the only stage)")
     s.add_argument("--max-steps", type=int, help="stop each stage after this many optimiser steps")
+    s.add_argument("--background-removal", metavar="MODE",
+                   help="none | workspace | workspace+colour: blank every frame's pixels outside the task's workspace "
+                   "box (from depth and calibration), and with +colour those in policy.bg_colour_lo..hi, before the "
+                   "image encoder, in training and evaluation (paper Table 13; same as policy.background_removal=MODE)")  # fmt: skip
     s.add_argument("overrides", nargs="*", help="key=value settings, e.g. lr=1e-4 policy.cal_mode=no_freeze policy.calib_noise=0.1")
     s.set_defaults(func=cmd_train)
 
@@ -283,7 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--n-action-steps of each predicted chunk; an episode ends on success, failure or the task's step limit. "
         "Writes OUT/eval_info.json (per-episode results, success rate with a 95%% Wilson interval), videos of the "
         "first --videos episodes with the predicted end-effector path drawn in, and OUT/contact_sheet.png. "
-        "Results are identical for any --workers.",
+        "Results are identical for any --workers. Background removal (`anyview train --background-removal`) "
+        "is part of the checkpoint: evaluation applies the checkpoint's setting, there is no flag for it here.",
     )
     s.add_argument("--checkpoint", required=True, help="a checkpoint (.pt) or run folder from `anyview train`; "
                    "or `expert` / `random`: the scripted expert or random targets, as references")  # fmt: skip
@@ -308,6 +325,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "setting: ddim or ddpm for diffusion policies, euler for flow policies (default: as trained)")  # fmt: skip
     s.add_argument("--inference-steps", type=int, help="DDIM or Euler integration steps (default: as trained; DDPM "
                    "always runs all training steps)")  # fmt: skip
+    s.add_argument("--calib", default="exact", choices=("exact", "estimated"), help="what calibration the policy is "
+                   "told: the simulator's exact one (plus --calib-noise), or --estimator's estimate from the frames and "
+                   "the robot state, with no calibration given (default: exact)")  # fmt: skip
+    s.add_argument("--estimator", help="with --calib estimated: a calibration-estimator run (`anyview train --policy calib_est`)")
     s.set_defaults(func=cmd_eval)
 
     s = sub.add_parser(

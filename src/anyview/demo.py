@@ -96,7 +96,7 @@ def _final_loss(run: Path) -> float | None:
 def write_report(out: Path, task: str, episodes: int, cfg, run: Path, info: dict, times: dict) -> Path:
     a = info["aggregated"]
     seeds = info["seeds"]
-    rel = lambda p: str(Path(p).relative_to(out)) if p else "-"  # noqa: E731
+    rel = lambda p: str(Path(p).relative_to(out)) if p else "-"
     videos = "\n".join(f"- [{Path(v).name}]({rel(v)})" for v in info["videos"]) or "- (none)"
     l1, l2 = _final_loss(run / "stage1"), _final_loss(run / "stage2")
     text = f"""# anyview demo report

@@ -43,7 +43,7 @@ def gallery(env, seeds: list[int], cols: int = 4, scale: int = 2, axes: bool = T
     rows = -(-len(tiles) // cols)
     blank = np.zeros_like(tiles[0])
     tiles += [blank] * (rows * cols - len(tiles))
-    pad = lambda t: np.pad(t, ((1, 1), (1, 1), (0, 0)), constant_values=255)  # noqa: E731
+    pad = lambda t: np.pad(t, ((1, 1), (1, 1), (0, 0)), constant_values=255)
     return np.vstack([np.hstack([pad(t) for t in tiles[r * cols : (r + 1) * cols]]) for r in range(rows)])
 
 

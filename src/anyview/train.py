@@ -331,6 +331,8 @@ def train_stage(
             for batch in _batches(ds, cfg.batch_size, cfg.seed, epoch, rank, world, start=skip):
                 if dev.type != "cpu":
                     batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+                if hasattr(policy, "set_progress"):  # schedules inside the loss (Cal. DP's noise curriculum)
+                    policy.set_progress(step / total)
                 loss = model(batch)
                 # The mean over ranks, before backward: a NaN on any rank stops every rank here.
                 mean = D.all_reduce_mean(loss.detach())
@@ -432,6 +434,29 @@ def _data_meta(dataset: str | Path) -> dict:
     }
 
 
+def _with_background_box(cfg: TrainConfig, policy_name: str, task: str | None) -> TrainConfig:
+    """``cfg`` with the background-removal box set to the store's task workspace where it is
+    unset (so the checkpoint alone carries it to evaluation), checked as the policy will check it."""
+    from dataclasses import replace
+
+    from anyview.data.background import check_config
+
+    p = cfg.policy
+    if p.background_removal != "none" and (p.bg_box_lo is None or p.bg_box_hi is None):
+        from anyview.sim.tasks import TASKS
+
+        if task not in TASKS:
+            raise BadConfigError(
+                f"background removal: the store's task {task!r} has no registered workspace; "
+                "set policy.bg_box_lo=[x,y,z] and policy.bg_box_hi=[x,y,z] (robot base frame, metres)"
+            )
+        ws = TASKS[task].workspace
+        p = replace(p, bg_box_lo=list(p.bg_box_lo or ws.lo), bg_box_hi=list(p.bg_box_hi or ws.hi))
+        cfg = replace(cfg, policy=p)
+    check_config(replace(p, policy=policy_name))
+    return cfg
+
+
 def train(
     policy_name: str,
     dataset: str | Path,
@@ -452,10 +477,13 @@ def train(
 
 def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainConfig, init, progress: bool) -> dict:
     from anyview.errors import UnknownNameError
-    from anyview.policies import POLICIES, make_policy
+    from anyview.policies import TRAINABLE, make_policy
 
-    if policy_name not in POLICIES:
-        raise UnknownNameError("policy", policy_name, POLICIES)
+    if policy_name not in TRAINABLE:
+        raise UnknownNameError("policy", policy_name, TRAINABLE)
+    from anyview.data.background import check_mode
+
+    check_mode(cfg.policy.background_removal)  # before the store is even read
     world, main = D.world_size(), D.is_main()
     local_batch_size(cfg.batch_size, world)
     # The ranks share the machine's cores: N processes of ``threads`` threads each would
@@ -478,6 +506,7 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
         raise TrainingError(f"--init {init} is a {init_ck['policy_config']['policy']} checkpoint; {policy_name} needs a trained {base_name}")
     ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"))  # STN: canonical frames
     normalizer: Normalizer = ds.normalizer
+    cfg = _with_background_box(cfg, policy_name, ds.task)
     meta = {"dataset": str(dataset), "task": ds.task, "train_episodes": train_eps, "val_episodes": val_eps}
     data_meta = _data_meta(dataset)
     if main:

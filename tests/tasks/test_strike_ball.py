@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from anyview.sim.env import FreeViewEnv
-from anyview.sim.tasks.strike_ball import BALL_R, BALL_RHO, FLOOR_T, HOLE_C, HOLE_HALF, PLAT_HALF, PLATFORM_TOP
 from anyview.sim.tasks.common import TABLE_TOP_Z
+from anyview.sim.tasks.strike_ball import BALL_R, BALL_RHO, FLOOR_T, HOLE_C, HOLE_HALF, PLAT_HALF, PLATFORM_TOP
 
 
 @pytest.fixture(scope="module")

@@ -39,7 +39,10 @@ def _tables_of_registry(reg: dict, workers: int) -> dict[str, tuple[dict, list[T
     out = {}
     for key, args in reg.items():
         if args["scale"] in SCALES and args["suite"] in SUITES:
-            out[key] = (args, build_suite(args["suite"], args["scale"], args.get("tasks"), args.get("methods"), workers))
+            out[key] = (
+                args,
+                build_suite(args["suite"], args["scale"], args.get("tasks"), args.get("methods"), workers),
+            )
     return out
 
 
@@ -98,5 +101,7 @@ def run_cli(args) -> int:
     if args.dry_run:
         print(f"# {r['todo']} of {r['jobs']} jobs to run", flush=True)
         return 0
-    print(f"benchmark {args.suite}: ran {len(r['ran'])} of {r['jobs']} jobs ({r['jobs'] - r['todo']} reused); wrote {r['results']}")
+    print(
+        f"benchmark {args.suite}: ran {len(r['ran'])} of {r['jobs']} jobs ({r['jobs'] - r['todo']} reused); wrote {r['results']}"
+    )
     return 0

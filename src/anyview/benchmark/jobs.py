@@ -78,12 +78,22 @@ class Job:
                 a.append("--resume")
         elif self.kind == "train":
             (data, *init) = self.deps
-            a = ["train", "--policy", c["policy"], "--dataset", str(data.path(root)), "--out", out, "--preset", c["preset"]]
+            a = [
+                "train",
+                "--policy",
+                c["policy"],
+                "--dataset",
+                str(data.path(root)),
+                "--out",
+                out,
+                "--preset",
+                c["preset"],
+            ]
             if init:
                 a += ["--init", str(init[0].path(root))]
             a += list(c["overrides"])
         else:
-            (run,) = self.deps
+            (run, *estimator) = self.deps
             a = ["eval", "--checkpoint", str(run.path(root)), "--task", c["task"], "--episodes", str(c["episodes"]),
                  "--seed", str(c["seed"]), "--protocol", c["protocol"], "--calib-noise", str(c["calib_noise"]), "--out", out]  # fmt: skip
             if c["protocol"] == "multi-view":
@@ -94,6 +104,8 @@ class Job:
                 a += ["--sampler", c["sampler"]]
             if c.get("inference_steps"):
                 a += ["--inference-steps", str(c["inference_steps"])]
+            if estimator:
+                a += ["--calib", "estimated", "--estimator", str(estimator[0].path(root))]
         return a + list(self.run_args)
 
     def command(self, root: Path) -> str:
@@ -171,7 +183,9 @@ def run_job(job: Job, root: Path, env: dict[str, str] | None = None) -> dict:
                             env={**os.environ, **(env or {})}).returncode  # fmt: skip
     wall = time.perf_counter() - t0
     # A resumed job's time adds to what its interrupted attempts already spent.
-    record.update(wall_s=wall + float(prev.get("wall_s", 0.0)), finished=time.strftime("%Y-%m-%dT%H:%M:%S"), returncode=rc)
+    record.update(
+        wall_s=wall + float(prev.get("wall_s", 0.0)), finished=time.strftime("%Y-%m-%dT%H:%M:%S"), returncode=rc
+    )
     if rc != 0:
         record["status"] = "failed"
         _write_json(job.marker(root), record)

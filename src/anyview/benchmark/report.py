@@ -14,6 +14,8 @@ import platform
 import time
 from pathlib import Path
 
+import numpy as np
+
 from anyview.benchmark.jobs import Job
 from anyview.benchmark.suites import ABBREV, Table
 
@@ -45,7 +47,12 @@ def cell_result(job: Job, root: Path) -> dict | None:
         return None
     info = json.loads((job.path(root) / "eval_info.json").read_text())
     a = info["aggregated"]
-    return {"pc_success": a["pc_success"], "n_success": a["n_success"], "n_episodes": a["n_episodes"],
+    est = [r["calib_estimate_error"]["last"] for r in info["per_episode"] if "calib_estimate_error" in r]
+    extra = {}
+    if est:  # how far the estimate the policy was told was from the truth, at each episode's end
+        extra = {"estimate_centre_mm_median": float(np.median([e["centre_mm"] for e in est])),
+                 "estimate_rot_deg_median": float(np.median([e["rot_deg"] for e in est]))}  # fmt: skip
+    return {**extra, "pc_success": a["pc_success"], "n_success": a["n_success"], "n_episodes": a["n_episodes"],
             "ci95_low": a["ci95_low"], "ci95_high": a["ci95_high"], "eval_s": a.get("eval_s"),
             "seed_first": info["seeds"][0], "seed_last": info["seeds"][-1],
             "train_s": _train_seconds(job, root), "eval_info": str(job.path(root) / "eval_info.json")}  # fmt: skip
@@ -93,6 +100,7 @@ def csv_rows(suite: str, tables: list[Table], root: Path) -> list[dict]:
                 "pc_success": r.get("pc_success"), "n_success": r.get("n_success"), "n_episodes": r.get("n_episodes"),
                 "ci95_low": r.get("ci95_low"), "ci95_high": r.get("ci95_high"), "paper_pc_success": t.paper.get((c.row, c.col)),
                 "seeds": f"{r['seed_first']}-{r['seed_last']}" if r else None, "train_s": r.get("train_s"), "eval_s": r.get("eval_s"),
+                "estimate_centre_mm_median": r.get("estimate_centre_mm_median"), "estimate_rot_deg_median": r.get("estimate_rot_deg_median"),
                 "eval_info": r.get("eval_info"), "commands": " && ".join(j.command(root) for j in chain),
             })  # fmt: skip
     return rows
@@ -117,7 +125,9 @@ def plot_table(t: Table, root: Path, path: Path) -> Path | None:
         pos = x - 0.4 + width * (i + 0.5)
         vals = [by.get((r, c)) for c in t.cols]
         h = [v["pc_success"] if v else np.nan for v in vals]
-        err = np.array([[v["pc_success"] - v["ci95_low"], v["ci95_high"] - v["pc_success"]] if v else [0, 0] for v in vals]).T
+        err = np.array(
+            [[v["pc_success"] - v["ci95_low"], v["ci95_high"] - v["pc_success"]] if v else [0, 0] for v in vals]
+        ).T
         bars = ax.bar(pos, h, width, yerr=err, capsize=2, label=r)
         paper = [t.paper.get((r, c), np.nan) for c in t.cols]
         if not all(np.isnan(paper)):

@@ -15,10 +15,19 @@ from dataclasses import dataclass, field
 from anyview.benchmark.jobs import Job, make_job
 from anyview.errors import BadConfigError, UnknownNameError
 
-PAPER_TASKS = ("pick_cube", "pull_drawer", "classify_fruits", "push_stick", "arrange_bottle", "plan_path", "strike_ball", "insert_stick")
+PAPER_TASKS = (
+    "pick_cube",
+    "pull_drawer",
+    "classify_fruits",
+    "push_stick",
+    "arrange_bottle",
+    "plan_path",
+    "strike_ball",
+    "insert_stick",
+)
 ABBREV = dict(zip(PAPER_TASKS, ("P.C.", "P.D.", "C.F.", "P.S.", "A.B.", "P.P.", "S.B.", "I.S."), strict=True))
 LABEL = {"bct": "BC-T", "act": "ACT", "dp": "DP", "fp": "FP", "dp3": "DP3", "cal_dp": "Cal. DP", "cal_fp": "Cal. FP",
-         "stn_dp": "STN + DP", "stn_bct": "STN + BC-T"}  # fmt: skip
+         "stn_dp": "STN + DP", "stn_bct": "STN + BC-T", "calib_est": "calibration estimator"}  # fmt: skip
 METHODS = tuple(LABEL)
 CAL_BASE = {"cal_dp": "dp", "cal_fp": "fp"}
 
@@ -37,14 +46,41 @@ class Scale:
     data_seed: int = 0
     eval_seed: int = 100_000
     videos: int = 2  # per evaluation; not part of any hash
+    # calib_free: the calibration estimator's own store (no actions needed, only viewpoints: many
+    # cheap episodes), from seeds disjoint from the policy store's and the evaluation's.
+    estimator_episodes: int = 300
+    estimator_seed: int = 1000
 
 
 SCALES = {
     # 100 episodes, 64 px, the small CNN: DP + Cal. DP on one task in about 25 minutes on 2 cores.
     # ACT and DP3 train 4-6x slower per sample (docs/benchmarks.md), so they get 50 epochs, not 200.
-    "cpu": Scale("cpu", "cpu", 64, 100, 50, (25, 50, 100), method_overrides={"act": ("epochs=50",), "dp3": ("epochs=50",)}),
+    "cpu": Scale(
+        "cpu",
+        "cpu",
+        64,
+        100,
+        50,
+        (25, 50, 100),
+        method_overrides={
+            "act": ("epochs=50",),
+            "dp3": ("epochs=50",),
+            "calib_est": ("epochs=30", "policy.n_obs=1", "policy.n_obs_images=1"),
+        },
+    ),
     # The paper: 300 episodes per task (Table 2), 256 px, ResNet-18, 1,200 + 200 epochs.
-    "paper": Scale("paper", "paper", 256, 300, 50, (50, 100, 200, 300)),
+    "paper": Scale(
+        "paper",
+        "paper",
+        256,
+        300,
+        50,
+        (50, 100, 200, 300),
+        method_overrides={
+            "calib_est": ("epochs=100", "policy.n_obs=1", "policy.n_obs_images=1", "policy.encoder=small_cnn")
+        },
+        estimator_episodes=1000,
+    ),
 }
 
 
@@ -68,7 +104,12 @@ class Table:
 
 # ----------------------------------------------------------------------------- the paper's numbers
 def _grid(rows, cols, values) -> dict[tuple[str, str], float]:
-    return {(r, c): v for r, vals in zip(rows, values, strict=True) for c, v in zip(cols, vals, strict=True) if v is not None}
+    return {
+        (r, c): v
+        for r, vals in zip(rows, values, strict=True)
+        for c, v in zip(cols, vals, strict=True)
+        if v is not None
+    }
 
 
 _T2_ROWS = ("BC-T", "ACT", "DP", "FP", "DP3", "Cal. DP")
@@ -81,16 +122,34 @@ PAPER_TABLE12 = _grid(("BC-T", "DP", "DP3", "Cal. DP"), PAPER_TASKS, [
     (68, 74, 66, 92, 80, 34, 36, 16),
 ])  # fmt: skip
 _T3_ROWS = ("from scratch", "without freezing", "random input", "Cal. DP")
-PAPER_TABLE3 = _grid(_T3_ROWS, ("pull_drawer", "push_stick", "arrange_bottle"), [(30, 58, 52), (44, 70, 60), (48, 74, 68), (58, 80, 74)])
-PAPER_TABLE8 = _grid(("1e-4", "5e-4", "8e-4"), ("pick_cube", "classify_fruits", "push_stick"), [(12, 20, 60), (46, 32, 40), (52, 30, 24)])
+PAPER_TABLE3 = _grid(
+    _T3_ROWS, ("pull_drawer", "push_stick", "arrange_bottle"), [(30, 58, 52), (44, 70, 60), (48, 74, 68), (58, 80, 74)]
+)
+PAPER_TABLE8 = _grid(
+    ("1e-4", "5e-4", "8e-4"), ("pick_cube", "classify_fruits", "push_stick"), [(12, 20, 60), (46, 32, 40), (52, 30, 24)]
+)
 _NOISE_TASKS = ("push_stick", "classify_fruits", "arrange_bottle")
 PAPER_TABLES_9_11 = {
-    0.0: _grid(("0", "0.05", "0.1", "0.2", "0.5"), _NOISE_TASKS, [(80, 52, 74), (66, 24, 48), (52, 2, 32), (16, 0, 0), (0, 0, 0)]),
-    0.01: _grid(("0", "0.05", "0.1", "0.2", "0.5"), _NOISE_TASKS, [(78, 54, 66), (78, 48, 66), (66, 40, 64), (60, 28, 58), (16, 0, 30)]),
-    0.1: _grid(("0", "0.05", "0.1", "0.2", "0.5"), _NOISE_TASKS, [(72, 44, 64), (None, None, None), (75, 44, 62), (72, 40, 60), (52, 18, 32)]),
+    0.0: _grid(
+        ("0", "0.05", "0.1", "0.2", "0.5"),
+        _NOISE_TASKS,
+        [(80, 52, 74), (66, 24, 48), (52, 2, 32), (16, 0, 0), (0, 0, 0)],
+    ),
+    0.01: _grid(
+        ("0", "0.05", "0.1", "0.2", "0.5"),
+        _NOISE_TASKS,
+        [(78, 54, 66), (78, 48, 66), (66, 40, 64), (60, 28, 58), (16, 0, 30)],
+    ),
+    0.1: _grid(
+        ("0", "0.05", "0.1", "0.2", "0.5"),
+        _NOISE_TASKS,
+        [(72, 44, 64), (None, None, None), (75, 44, 62), (72, 40, 60), (52, 18, 32)],
+    ),
 }
 _SPACES = ("y0.5", "y1", "y2")
-PAPER_TABLE4 = _grid(("pick_cube DP", "pick_cube Cal. DP", "classify_fruits DP"), _SPACES, [(70, 46, 24), (86, 64, 32), (48, 32, 20)])
+PAPER_TABLE4 = _grid(
+    ("pick_cube DP", "pick_cube Cal. DP", "classify_fruits DP"), _SPACES, [(70, 46, 24), (86, 64, 32), (48, 32, 20)]
+)
 PAPER_TABLES_6_7 = {  # pick_cube, rows: training space, columns: test space
     "dp": _grid(_SPACES, _SPACES, [(70, 54, 42), (48, 46, 34), (28, 30, 24)]),
     "cal_dp": _grid(_SPACES, _SPACES, [(86, 70, 50), (68, 64, 44), (30, 26, 32)]),
@@ -105,9 +164,11 @@ class Builder:
         self.scale = scale
         self.workers = workers
 
-    def dataset(self, task: str, episodes: int | None = None, view_space: str = "default", canonical: bool = False) -> Job:
+    def dataset(self, task: str, episodes: int | None = None, view_space: str = "default", canonical: bool = False,
+                seed: int | None = None) -> Job:  # fmt: skip
         s = self.scale
-        cfg = {"task": task, "episodes": episodes or s.train_episodes, "seed": s.data_seed, "image_size": s.image_size,
+        seed = s.data_seed if seed is None else seed
+        cfg = {"task": task, "episodes": episodes or s.train_episodes, "seed": seed, "image_size": s.image_size,
                "view_space": view_space, "canonical": canonical}  # fmt: skip
         return make_job("generate", task, cfg, run_args=("--workers", str(self.workers)))
 
@@ -124,13 +185,17 @@ class Builder:
         return make_job("train", f"{method}-{data.config['task']}", cfg, (data, *init))
 
     def eval(self, run: Job, protocol: str = "free-view", calib_noise: float = 0.0, view_space: str | None = None,
-             sampler: str | None = None, inference_steps: int | None = None, n_views: int = 5) -> Job:  # fmt: skip
+             sampler: str | None = None, inference_steps: int | None = None, n_views: int = 5,
+             estimator: Job | None = None) -> Job:  # fmt: skip
         s = self.scale
         task = run.deps[0].config["task"]
         cfg = {"task": task, "episodes": s.eval_episodes, "seed": s.eval_seed, "protocol": protocol,
                "n_views": n_views if protocol == "multi-view" else None, "calib_noise": float(calib_noise),
                "view_space": view_space, "sampler": sampler, "inference_steps": inference_steps}  # fmt: skip
-        return make_job("eval", f"{run.config['policy']}-{task}", cfg, (run,),
+        if estimator is not None:  # only then: the other evaluations keep their hashes
+            cfg["calib"] = "estimated"
+        deps = (run,) if estimator is None else (run, estimator)
+        return make_job("eval", f"{run.config['policy']}-{task}", cfg, deps,
                         run_args=("--workers", str(self.workers), "--videos", str(s.videos)))  # fmt: skip
 
     def method_run(self, method: str, task: str, **data_kw) -> Job:
@@ -167,7 +232,9 @@ def structure(b: Builder, tasks, methods) -> list[Table]:
         stage2 = () if mode == "standard" else (f"policy.cal_mode={mode}",)
         for t in tasks:
             run = b.train("cal_dp", b.dataset(t), stage2=stage2)
-            cells.append(Cell(STRUCTURE_VARIANTS[mode], t, b.eval(run), {"task": t, "method": "cal_dp", "cal_mode": mode}))
+            cells.append(
+                Cell(STRUCTURE_VARIANTS[mode], t, b.eval(run), {"task": t, "method": "cal_dp", "cal_mode": mode})
+            )
     rows = [STRUCTURE_VARIANTS[m] for m in modes]
     return [Table("Table 3: calibration-network structure ablation", rows, list(tasks), cells, PAPER_TABLE3)]
 
@@ -183,7 +250,14 @@ def view_space(b: Builder, tasks, methods) -> list[Table]:
                     job = b.eval(runs[tr], view_space=te)
                     cells.append(Cell(tr, te, job, {"task": t, "method": m, "train_space": tr, "test_space": te}))
                     if tr == te:
-                        diag.append(Cell(f"{t} {LABEL[m]}", te, job, {"task": t, "method": m, "train_space": tr, "test_space": te}))
+                        diag.append(
+                            Cell(
+                                f"{t} {LABEL[m]}",
+                                te,
+                                job,
+                                {"task": t, "method": m, "train_space": tr, "test_space": te},
+                            )
+                        )
             paper = PAPER_TABLES_6_7.get(m, {}) if t == "pick_cube" else {}
             tables.append(Table(f"Tables 6-7: {t}, {LABEL[m]}: rows train space, columns test space", list(_SPACES),
                                 list(_SPACES), cells, paper))  # fmt: skip
@@ -199,7 +273,9 @@ def data_size(b: Builder, tasks, methods) -> list[Table]:
     for t in tasks:
         cells = [Cell(LABEL[m], n, b.eval(b.train(m, b.dataset(t, episodes=int(n)))), {"task": t, "method": m, "episodes": int(n)})
                  for m in methods for n in sizes]  # fmt: skip
-        tables.append(Table(f"Figure 6: {t}, success against training episodes", [LABEL[m] for m in methods], sizes, cells))
+        tables.append(
+            Table(f"Figure 6: {t}, success against training episodes", [LABEL[m] for m in methods], sizes, cells)
+        )
     return tables
 
 
@@ -246,7 +322,51 @@ def sampler(b: Builder, tasks, methods) -> list[Table]:
         for t in tasks:
             job = b.eval(b.method_run(m, t), sampler=smp, inference_steps=steps)
             cells.append(Cell(r, t, job, {"task": t, "method": m, "sampler": smp, "inference_steps": steps}))
-    return [Table("Samplers: DDPM / DDIM for the diffusion policies, Euler for the flow policies", rows, list(tasks), cells)]
+    return [
+        Table("Samplers: DDPM / DDIM for the diffusion policies, Euler for the flow policies", rows, list(tasks), cells)
+    ]
+
+
+CURRICULUM = ("policy.calib_noise=0.1", "policy.calib_noise_schedule=curriculum")
+
+
+def calib_free(b: Builder, tasks, methods) -> list[Table]:
+    """Issue 10: Cal. DP told the exact calibration, a noisy one, or the estimator's estimate (no
+    calibration given), with and without the stage-2 noise curriculum; DP as the floor."""
+    s = b.scale
+    rows = ["DP", "Cal. DP, exact", "Cal. DP, noise 0.05", "Cal. DP, noise 0.1", "Cal. DP, estimated",
+            "Cal. DP + curriculum, exact", "Cal. DP + curriculum, noise 0.05", "Cal. DP + curriculum, noise 0.1",
+            "Cal. DP + curriculum, estimated"]  # fmt: skip
+    cells = []
+    for t in tasks:
+        data = b.dataset(t)
+        est = b.train("calib_est", b.dataset(t, episodes=s.estimator_episodes, seed=s.estimator_seed))
+        runs = {"Cal. DP": b.train("cal_dp", data), "Cal. DP + curriculum": b.train("cal_dp", data, stage2=CURRICULUM)}
+        cells.append(Cell("DP", t, b.eval(b.train("dp", data)), {"task": t, "method": "dp", "calib": "none"}))
+        for name, run in runs.items():
+            for label, kw in ((", exact", {}), (", noise 0.05", {"calib_noise": 0.05}), (", noise 0.1", {"calib_noise": 0.1}),
+                              (", estimated", {"estimator": est})):  # fmt: skip
+                calib = "estimated" if "estimator" in kw else f"noise {kw.get('calib_noise', 0.0)}"
+                cells.append(
+                    Cell(
+                        name + label,
+                        t,
+                        b.eval(run, **kw),
+                        {"task": t, "method": "cal_dp", "curriculum": "curriculum" in name, "calib": calib},
+                    )
+                )
+    note = (f"Estimated: the policy is told the running mean of the estimator's per-frame estimates (RGB-D + robot state; "
+            f"trained on {s.estimator_episodes} other episodes, seeds from {s.estimator_seed}); no calibration is given. "
+            "Curriculum: half the stage-2 samples exact, the rest noise of std uniform in [0, s], s ramped to 0.1 over the first half.")  # fmt: skip
+    return [
+        Table(
+            "Calibration-free Cal. DP (issue 10): exact, noisy and estimated calibrations",
+            rows,
+            list(tasks),
+            cells,
+            note=note,
+        )
+    ]
 
 
 @dataclass(frozen=True)
@@ -266,6 +386,7 @@ SUITES = {
     "calib_noise": Suite(calib_noise, _NOISE_TASKS, None, "calibration noise in stage-2 training and at test (Tables 9-11)"),
     "sampler": Suite(sampler, ("pick_cube",), None, "DDPM, DDIM and Euler sampling for DP / Cal. DP / FP / Cal. FP"),
     "multi_view": Suite(multi_view, PAPER_TASKS, ("bct", "dp", "dp3", "cal_dp"), "multi-view stable-object (Table 12)"),
+    "calib_free": Suite(calib_free, ("pick_cube",), None, "Cal. DP with an estimated calibration, noise and a noise curriculum (issue 10)"),
 }  # fmt: skip
 
 

@@ -173,7 +173,7 @@ def store_summary(root: zarr.Group) -> dict:
     seeds = np.asarray(root["meta/seed"][:])
     return {
         "task": attrs.get("task"),
-        "episodes": int(len(ends)),
+        "episodes": len(ends),
         "frames": int(ends[-1]) if len(ends) else 0,
         "episode_length": {"mean": float(lengths.mean()) if len(ends) else 0.0, "min": int(lengths.min()) if len(ends) else 0, "max": int(lengths.max()) if len(ends) else 0},
         "image_size": attrs.get("image_size"),

@@ -45,10 +45,14 @@ def history_batch(history: list[dict], calib: np.ndarray, device: str | torch.de
 class ChunkAgent:
     """Runs a chunk-predicting policy one control step at a time."""
 
-    def __init__(self, policy, n_obs: int, n_action_steps: int, calib_noise: float = 0.0, device: str = "cpu"):
+    def __init__(self, policy, n_obs: int, n_action_steps: int, calib_noise: float = 0.0, device: str = "cpu",
+                 estimator=None):  # fmt: skip
+        """``estimator``: a trained calibration estimator (issue 10); the policy is then told the
+        running mean of its per-frame estimates over the episode instead of the true calibration."""
         if n_action_steps < 1:
             raise ValueError(f"n_action_steps must be >= 1, got {n_action_steps}")
         self.policy = policy
+        self.estimator = estimator
         self.n_obs = int(n_obs)
         self.n_action_steps = int(n_action_steps)
         self.calib_noise = float(calib_noise)
@@ -63,18 +67,47 @@ class ChunkAgent:
         self.history: deque = deque(maxlen=self.n_obs)
         self.queue: deque = deque()
         self.plan = None
+        self.estimate: np.ndarray | None = None
+        self.estimate_errors: list[dict] = []
+        if self.estimator is not None:
+            from anyview.policies.calib_est.modeling import RunningCalibration
+
+            self.running = RunningCalibration()
         if hasattr(self.policy, "reset"):
             self.policy.reset(env)
 
     def told_calib(self, obs: dict) -> np.ndarray:
-        """The calibration the policy is given: the true one plus this episode's noise."""
+        """The calibration the policy is given: the true one plus this episode's noise, or the
+        estimator's running estimate."""
+        if self.estimator is not None:
+            return self.estimate
         return np.asarray(obs["calib"], np.float64) + self.calib_offset
+
+    def _update_estimate(self, obs: dict) -> None:
+        from anyview.policies.calib_est.modeling import calib_errors
+
+        # The estimator sees only the frame, the state and the intrinsics; the true calibration
+        # in ``obs`` is read only to score the estimate.
+        batch = history_batch([obs], np.zeros(7), self.device)
+        batch.pop("calib")
+        batch.pop("extrinsics")
+        c, r = self.estimator.estimate(batch)
+        self.estimate = self.running.add(c[0].double().cpu().numpy(), r[0].double().cpu().numpy())
+        self.estimate_errors.append(calib_errors(self.estimate, np.asarray(obs["calib"], np.float64)))
+
+    def episode_extras(self) -> dict:
+        """Per-episode fields for eval_info.json: the estimate's error when it was first used and at the end."""
+        if self.estimator is None or not self.estimate_errors:
+            return {}
+        return {"calib_estimate_error": {"first": self.estimate_errors[0], "last": self.estimate_errors[-1]}}
 
     def act(self, obs: dict) -> np.ndarray:
         if not self.history:
             self.history.extend([obs] * self.n_obs)
         else:
             self.history.append(obs)
+        if self.estimator is not None:
+            self._update_estimate(obs)
         if not self.queue:
             batch = history_batch(list(self.history), self.told_calib(obs), self.device)
             chunk = self.policy.predict_action(batch, generator=self.generator)[0].detach().cpu().numpy().astype(np.float64)

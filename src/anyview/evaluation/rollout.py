@@ -68,6 +68,8 @@ def run_episode(env, agent, spec: EpisodeSpec, camera=None, record: bool = False
     row = {**asdict(spec), "success": bool(info["success"]), "failure": bool(info["failure"]), "steps": steps,
            "final_state": [round(float(x), 6) for x in obs["state"]]}  # fmt: skip
     row["object_spread"] = float(row["object_spread"])
+    if hasattr(agent, "episode_extras"):
+        row.update(agent.episode_extras())
     return {"row": row, "frames": frames if record else None}
 
 

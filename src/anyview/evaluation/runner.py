@@ -44,6 +44,7 @@ class EvalConfig:
     use_ema: bool = True
     sampler: str | None = None  # ddim | ddpm | euler: replaces the policy's sampler (None: as trained)
     inference_steps: int | None = None  # DDIM / Euler steps (None: as trained; DDPM always uses all)
+    estimator: str | None = None  # a calib_est run: the policy is told its estimate, not the true calibration
     extra: dict = field(default_factory=dict)
 
 
@@ -72,7 +73,12 @@ def _make_agent(cfg: EvalConfig, desc: dict):
         from anyview.train import load_policy
 
         policy = load_policy(cfg.checkpoint, use_ema=cfg.use_ema, sampler=cfg.sampler, inference_steps=cfg.inference_steps)
-    return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise)
+    estimator = None
+    if cfg.estimator is not None:
+        from anyview.train import load_policy
+
+        estimator = load_policy(cfg.estimator)
+    return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise, estimator=estimator)
 
 
 def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
@@ -100,6 +106,23 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
             raise BadConfigError(f"--sampler {cfg.sampler} does not fit a {desc['policy']} policy; valid: {', '.join(valid)}")
         if cfg.inference_steps is not None and cfg.inference_steps < 1:
             raise BadConfigError(f"--inference-steps must be >= 1, got {cfg.inference_steps}")
+    if desc["policy"] == "calib_est":
+        raise BadConfigError(f"{cfg.checkpoint} is a calibration estimator: pass it as --estimator with a policy's --checkpoint")
+    if cfg.estimator is not None:
+        from anyview.train import load_checkpoint
+
+        est = load_checkpoint(cfg.estimator)
+        kind = (est.get("policy_config") or {}).get("policy")
+        if kind != "calib_est":
+            raise BadConfigError(f"--estimator {cfg.estimator} is a {kind} checkpoint, not a calib_est run")
+        if cfg.calib_noise:
+            raise BadConfigError("--calib-noise and --estimator exclude each other: the estimate is what the policy is told")
+        est_task = (est.get("data") or {}).get("task")
+        if est_task and est_task != cfg.task:
+            raise BadConfigError(f"--estimator {cfg.estimator} was trained on task {est_task!r}, not {cfg.task!r}")
+        est_seeds = sorted(set(seeds) & set((est.get("data") or {}).get("seeds", [])))
+        if est_seeds:
+            raise BadConfigError(f"evaluation seeds overlap the estimator's training store ({len(est_seeds)} shared); pick another --seed")
     if cfg.checkpoint not in REFERENCE_AGENTS and cfg.n_action_steps > desc["horizon"]:
         raise BadConfigError(f"--n-action-steps {cfg.n_action_steps} exceeds the policy's horizon of {desc['horizon']}")
     data = desc["data"]
@@ -205,6 +228,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "n_action_steps": cfg.n_action_steps,
         "sampler": cfg.sampler,  # None: the policy's trained setting
         "inference_steps": cfg.inference_steps,
+        "calib_source": "estimated" if cfg.estimator else "exact",
+        "estimator": cfg.estimator,
         "image_size": desc["image_size"],
         "seeds": [s.seed for s in specs],
         "anyview_version": anyview.__version__,

@@ -234,9 +234,18 @@ class ObsEncoder(nn.Module):
     the training time on CPU); the state MLP always sees all T states.
     """
 
-    def __init__(self, rgbd_encoder: RgbdEncoder, state_mlp: StateMLP, n_obs: int, n_images: int | None = None):
+    def __init__(
+        self,
+        rgbd_encoder: RgbdEncoder,
+        state_mlp: StateMLP,
+        n_obs: int,
+        n_images: int | None = None,
+        background: nn.Module | None = None,
+    ):
         super().__init__()
         self.rgbd_encoder = rgbd_encoder
+        # Optional anyview.data.background.BackgroundRemoval, run on the frames the CNN sees.
+        self.background = background
         self.state_mlp = state_mlp
         self.n_obs = int(n_obs)
         self.n_images = self.n_obs if n_images is None else int(n_images)
@@ -254,10 +263,25 @@ class ObsEncoder(nn.Module):
                 f"depth {tuple(depth.shape)}, state {tuple(state.shape)}"
             )
         if self.n_images == t:
-            img = self.rgbd_encoder(rgb.flatten(0, 1), depth.flatten(0, 1)).view(b, t, -1)
+            img = self.rgbd_encoder(*self.images(batch)).view(b, t, -1)
             st = self.state_mlp(state.float()).view(b, t, -1)
             return torch.cat([img, st], dim=-1).flatten(1)  # per-frame [image, state], as before
-        k = self.n_images
-        img = self.rgbd_encoder(rgb[:, -k:].flatten(0, 1), depth[:, -k:].flatten(0, 1)).view(b, -1)
+        img = self.rgbd_encoder(*self.images(batch)).view(b, -1)
         st = self.state_mlp(state.float()).view(b, -1)
         return torch.cat([img, st], dim=-1)
+
+    def images(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the RGB-D encoder gets: see :func:`newest_frames`."""
+        return newest_frames(batch, self.n_images, self.background)
+
+
+def newest_frames(
+    batch: dict[str, torch.Tensor], k: int, background: nn.Module | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The newest ``k`` frames of each sample as rgb [B*k,3,H,W] and depth [B*k,1,H,W], with the
+    background removed when ``background`` (anyview.data.background.BackgroundRemoval) is given:
+    the one path from a batch to every image policy's RGB-D encoder, in training and inference."""
+    rgb, depth = batch["rgb"][:, -k:].flatten(0, 1), batch["depth"][:, -k:].flatten(0, 1)
+    if background is not None:
+        rgb, depth = background(rgb, depth, batch["intrinsics"], batch["calib"])
+    return rgb, depth

@@ -8,6 +8,7 @@ from anyview.policies.act.modeling import ACTPolicy
 from anyview.policies.base import Policy, PolicyConfig
 from anyview.policies.bct.modeling import BCTransformerPolicy
 from anyview.policies.cal_dp.modeling import CalibrationDiffusionPolicy
+from anyview.policies.calib_est.modeling import CalibrationEstimator
 from anyview.policies.dp.modeling import DiffusionPolicy
 from anyview.policies.dp3.modeling import DP3Policy
 from anyview.policies.stn.modeling import STNBCTPolicy, STNDiffusionPolicy
@@ -19,7 +20,11 @@ BASELINES = {"bct": BCTransformerPolicy, "act": ACTPolicy, "dp3": DP3Policy}
 # ManiWhere's spatial transformer on DP / BC-T (paper A.5): baselines too, listed apart because
 # they train only on stores with canonical-view frames (`anyview generate --canonical-view`).
 STN_POLICIES = {"stn_dp": STNDiffusionPolicy, "stn_bct": STNBCTPolicy}
+# Trained by `anyview train` like a policy, but it estimates the calibration (issue 10) and is
+# given to `anyview eval --estimator`, not evaluated as a policy.
+ESTIMATORS = {"calib_est": CalibrationEstimator}
 POLICIES = (*DIFFUSION_POLICIES, *BASELINES, *STN_POLICIES)
+TRAINABLE = (*POLICIES, *ESTIMATORS)
 
 
 def make_policy(config: PolicyConfig, normalizer: Normalizer | None) -> Policy:
@@ -31,14 +36,18 @@ def make_policy(config: PolicyConfig, normalizer: Normalizer | None) -> Policy:
         return BASELINES[config.policy](config, normalizer)
     if config.policy in STN_POLICIES:
         return STN_POLICIES[config.policy](config, normalizer)
-    raise UnknownNameError("policy", config.policy, POLICIES)
+    if config.policy in ESTIMATORS:
+        return ESTIMATORS[config.policy](config, normalizer)
+    raise UnknownNameError("policy", config.policy, TRAINABLE)
 
 
 __all__ = [
     "BASELINES",
     "DIFFUSION_POLICIES",
+    "ESTIMATORS",
     "POLICIES",
     "STN_POLICIES",
+    "TRAINABLE",
     "ACTPolicy",
     "BCTransformerPolicy",
     "CalibrationDiffusionPolicy",

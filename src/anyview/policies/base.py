@@ -47,6 +47,12 @@ class PolicyConfig:
     cal_mode: str = "standard"  # standard | from_scratch | no_freeze | random_input (paper Table 3)
     cal_fusion: str = "zero_gate"  # zero_gate (ControlNet zero conv) | add (the paper's plain addition)
     calib_noise: float = 0.0  # std of Gaussian noise added to the calibration in training
+    # constant: every sample gets noise of std calib_noise (the paper, Tables 10-11). curriculum:
+    # a calib_noise_clean fraction of samples stays exact; the others get a std drawn uniformly in
+    # [0, s], with s ramped from 0 to calib_noise over the first calib_noise_ramp of stage 2.
+    calib_noise_schedule: str = "constant"
+    calib_noise_clean: float = 0.5
+    calib_noise_ramp: float = 0.5
     # BC-T (robomimic BC-Transformer). Defaults are cpu-sized; robomimic's / paper size: width 512,
     # 6 layers, 8 heads (a smaller 256 / 4 / 4 also fits a GPU well).
     bct_width: int = 128  # transformer token width
@@ -72,6 +78,18 @@ class PolicyConfig:
     dp3_crop_hi: list[float] = field(default_factory=lambda: [0.9, 0.4, 0.5])
     dp3_n_points: int = 512  # farthest-point samples per frame (DP3: 512 or 1024)
     dp3_point_dim: int = 64  # point-cloud feature per frame (DP3: 64)
+    # Background removal of every frame before the RGB-D encoder (paper Table 13;
+    # anyview.data.background): none | workspace | workspace+colour. The box is in the robot base
+    # frame; `anyview train` fills it from the store's task workspace when left unset, so the
+    # checkpoint alone carries it to evaluation. The margin grows it on every side (the table top
+    # lies on the workspace's lower face, and depth is stored to the millimetre).
+    background_removal: str = "none"
+    bg_box_lo: list[float] | None = None
+    bg_box_hi: list[float] | None = None
+    bg_margin: float = 0.01
+    # workspace+colour: pixels whose RGB (0-255) lies inside [lo, hi] on every channel are removed.
+    bg_colour_lo: list[int] | None = None
+    bg_colour_hi: list[int] | None = None
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:

@@ -37,13 +37,13 @@ def _quiet_robosuite() -> None:
 
 _quiet_robosuite()
 
-import robosuite  # noqa: E402
-from robosuite.controllers import load_composite_controller_config  # noqa: E402
-from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
-from robosuite.models.arenas import TableArena  # noqa: E402
-from robosuite.models.grippers import GRIPPER_MAPPING, register_gripper  # noqa: E402
-from robosuite.models.grippers.panda_gripper import PandaGripperBase  # noqa: E402
-from robosuite.models.tasks import ManipulationTask  # noqa: E402
+import robosuite
+from robosuite.controllers import load_composite_controller_config
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+from robosuite.models.arenas import TableArena
+from robosuite.models.grippers import GRIPPER_MAPPING, register_gripper
+from robosuite.models.grippers.panda_gripper import PandaGripperBase
+from robosuite.models.tasks import ManipulationTask
 
 # PandaGripperBase drives each finger to a commanded position (2-D), unlike robosuite's
 # default PandaGripper, which turns a sign into open/close increments. Our action carries
@@ -208,4 +208,4 @@ class Scene:
         mujoco.mj_forward(self.model, self.data)
 
 
-__all__ = ["Scene", "TaskEnv", "FREE_CAMERA", "CONTROL_FREQ", "robosuite"]
+__all__ = ["CONTROL_FREQ", "FREE_CAMERA", "Scene", "TaskEnv", "robosuite"]

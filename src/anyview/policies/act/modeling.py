@@ -21,9 +21,10 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from anyview.data.background import BackgroundRemoval
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
-from anyview.nn.encoders import CropAugment, ResNet18GN, RgbdEncoder, SmallCNN
+from anyview.nn.encoders import CropAugment, ResNet18GN, RgbdEncoder, SmallCNN, newest_frames
 from anyview.policies.base import Policy, PolicyConfig
 from anyview.policies.dp.modeling import ENCODERS
 from anyview.policies.objectives import randn
@@ -84,6 +85,7 @@ class ACTPolicy(Policy):
             raise BadConfigError(f"crop {c.crop} is larger than image_size {c.image_size}")
         feat = spatial_backbone(c)
         self.rgbd = RgbdEncoder(feat, CropAugment(c.crop) if c.crop else None)
+        self.background = BackgroundRemoval.from_config(c)
         self.input_proj = nn.Conv2d(feat.out_dim, w, 1)
         self.state_proj = nn.Linear(c.state_dim, w)
         self.latent_proj = nn.Linear(c.act_latent_dim, w)
@@ -115,7 +117,8 @@ class ACTPolicy(Policy):
 
     def decode(self, batch: dict[str, Tensor], z: Tensor) -> Tensor:
         """The normalised chunk [B, horizon, action_dim] for latent z [B, latent]."""
-        rgb, depth, state = batch["rgb"][:, -1], batch["depth"][:, -1], batch["state"][:, -1].float()
+        rgb, depth = newest_frames(batch, 1, self.background)
+        state = batch["state"][:, -1].float()
         fmap = self.input_proj(self.rgbd(rgb, depth))  # [B, width, h, w]
         b, w, fh, fw = fmap.shape
         img = fmap.flatten(2).transpose(1, 2) + sine_pos_2d(fh, fw, w, fmap.device)

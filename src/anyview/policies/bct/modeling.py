@@ -23,6 +23,7 @@ from torch.nn import functional as F
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError
+from anyview.nn.encoders import newest_frames
 from anyview.policies.base import Policy, PolicyConfig
 from anyview.policies.dp.modeling import make_obs_encoder
 
@@ -61,6 +62,7 @@ class BCTransformerPolicy(Policy):
             raise BadConfigError(f"bct_gmm_modes must be >= 1, got {config.bct_gmm_modes}")
         obs = make_obs_encoder(config)  # validates encoder, crop and n_obs_images the same way as DP
         self.rgbd_encoder, self.state_mlp, self.n_images = obs.rgbd_encoder, obs.state_mlp, obs.n_images
+        self.background = obs.background
         self.img_dim = self.rgbd_encoder.out_dim
         self.token = nn.Linear(self.img_dim + self.state_mlp.out_dim, w)
         self.pos = nn.Parameter(torch.randn(1, config.n_obs, w) * 0.02)
@@ -75,14 +77,14 @@ class BCTransformerPolicy(Policy):
 
     def _features(self, batch: dict[str, Tensor]) -> Tensor:
         """The newest token's transformer output [B, width]."""
-        rgb, depth, state = batch["rgb"], batch["depth"], batch["state"].float()
+        rgb, state = batch["rgb"], batch["state"].float()
         b, t = state.shape[:2]
         if t != self.config.n_obs or rgb.shape[:2] != (b, t):
             raise ValueError(
                 f"expected {self.config.n_obs} observation frames, got rgb {tuple(rgb.shape)}, state {tuple(state.shape)}"
             )
         k = self.n_images
-        img = self.rgbd_encoder(rgb[:, -k:].flatten(0, 1), depth[:, -k:].flatten(0, 1)).view(b, k, -1)
+        img = self.rgbd_encoder(*newest_frames(batch, k, self.background)).view(b, k, -1)
         if k < t:
             img = torch.cat([img.new_zeros(b, t - k, self.img_dim), img], dim=1)
         tokens = self.token(torch.cat([img, self.state_mlp(state)], dim=-1)) + self.pos

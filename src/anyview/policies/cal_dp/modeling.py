@@ -24,6 +24,7 @@ from anyview.policies.base import PolicyConfig
 from anyview.policies.dp.modeling import DiffusionPolicy
 from anyview.policies.objectives import randn
 
+NOISE_SCHEDULES = ("constant", "curriculum")
 CAL_MODES = ("standard", "from_scratch", "no_freeze", "random_input")
 CAL_FUSIONS = ("zero_gate", "add")
 
@@ -44,6 +45,13 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             raise BadConfigError(f"calib_dim {config.calib_dim} does not fit in action_dim {config.action_dim}")
         if config.calib_noise < 0:
             raise BadConfigError(f"calib_noise must be >= 0, got {config.calib_noise}")
+        if config.calib_noise_schedule not in NOISE_SCHEDULES:
+            raise UnknownNameError("calibration noise schedule", config.calib_noise_schedule, NOISE_SCHEDULES)
+        if not (0.0 <= config.calib_noise_clean < 1.0 and 0.0 <= config.calib_noise_ramp <= 1.0):
+            raise BadConfigError(
+                f"calib_noise_clean must be in [0, 1) and calib_noise_ramp in [0, 1], got {config.calib_noise_clean}, {config.calib_noise_ramp}"
+            )
+        self.progress = 1.0  # fraction of the stage done; the trainer sets it every step
         super().__init__(config, normalizer)
         self.cal_decoder = copy.deepcopy(self.unet.decoder_modules)
         self.cal_gates: nn.ModuleList | None = None
@@ -97,9 +105,23 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             # The ablation withholds the calibration both in training and at test.
             calib = randn(tuple(calib.shape), generator, calib.device)
         elif training and self.config.calib_noise > 0:
-            calib = calib + self.config.calib_noise * randn(tuple(calib.shape), generator, calib.device)
+            noise = randn(tuple(calib.shape), generator, calib.device)
+            calib = calib + self.noise_std(calib.shape[0], generator, calib.device)[:, None] * noise
         padded = F.pad(calib, (0, self.config.action_dim - calib.shape[-1]))
         return padded[:, None, :].expand(-1, self.config.horizon, -1)
+
+    def set_progress(self, fraction: float) -> None:
+        self.progress = float(fraction)
+
+    def noise_std(self, n: int, generator: torch.Generator | None, device: torch.device) -> Tensor:
+        """Per-sample std of the training calibration noise [n] (see ``calib_noise_schedule``)."""
+        c = self.config
+        if c.calib_noise_schedule == "constant":
+            return torch.full((n,), c.calib_noise, device=device)
+        top = c.calib_noise * (min(1.0, self.progress / c.calib_noise_ramp) if c.calib_noise_ramp > 0 else 1.0)
+        dev = device if generator is None else generator.device
+        u = torch.rand(2, n, generator=generator, device=dev).to(device)
+        return torch.where(u[0] < c.calib_noise_clean, torch.zeros_like(u[1]), u[1] * top)
 
     def _film_cache(self, cond: Tensor) -> tuple[UnetCondCache, FilmCache]:
         # U's cache serves both encoder passes; the twin decoder has its own FiLM weights.

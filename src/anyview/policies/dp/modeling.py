@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from anyview.data.background import BackgroundRemoval
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
 from anyview.nn.encoders import CropAugment, ObsEncoder, RgbdEncoder, StateMLP, resnet18_gn, small_cnn
@@ -42,7 +43,7 @@ def make_obs_encoder(config: PolicyConfig) -> ObsEncoder:
     n_images = config.n_obs if config.n_obs_images is None else config.n_obs_images
     if not 1 <= n_images <= config.n_obs:
         raise BadConfigError(f"n_obs_images must be in 1..n_obs={config.n_obs}, got {config.n_obs_images}")
-    return ObsEncoder(RgbdEncoder(backbone, crop), state_mlp, config.n_obs, n_images)
+    return ObsEncoder(RgbdEncoder(backbone, crop), state_mlp, config.n_obs, n_images, BackgroundRemoval.from_config(config))
 
 
 class DiffusionPolicy(Policy):

@@ -29,38 +29,16 @@ from diffusers import DDIMScheduler, DDPMScheduler
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from anyview.data.background import check_config as check_background
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError
 from anyview.nn.encoders import StateMLP
+from anyview.nn.pose import calib_to_pose
 from anyview.nn.unet1d import ConditionalUnet1D
 from anyview.policies.base import Policy, PolicyConfig
 from anyview.policies.objectives import DiffusionObjective, NetFn, randn
 
 # ---------------------------------------------------------------- geometry (torch, batched)
-
-
-def quat_to_mat(q: Tensor) -> Tensor:
-    """Rotation matrices [..., 3, 3] of quaternions [..., 4] ``[w, x, y, z]`` (normalised here)."""
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    w, x, y, z = q.unbind(-1)
-    r = torch.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        dim=-1,
-    )  # fmt: skip
-    return r.view(*q.shape[:-1], 3, 3)
-
-
-def calib_to_pose(calib: Tensor) -> Tensor:
-    """``T_cam_from_base`` [..., 4, 4] of calibration vectors [..., 7] (anyview.geometry's layout)."""
-    t = torch.zeros(*calib.shape[:-1], 4, 4, dtype=calib.dtype, device=calib.device)
-    t[..., :3, :3] = quat_to_mat(calib[..., 3:])
-    t[..., :3, 3] = calib[..., :3]
-    t[..., 3, 3] = 1.0
-    return t
 
 
 def depth_to_base_points(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor, Tensor]:
@@ -192,6 +170,7 @@ class DP3Policy(Policy):
         self.config = config
         self.normalizer = normalizer
         c = config
+        check_background(c)  # refuses any removal: the crop below is DP3's own
         self.n_images = c.n_obs if c.n_obs_images is None else c.n_obs_images
         if not 1 <= self.n_images <= c.n_obs:
             raise BadConfigError(f"n_obs_images must be in 1..n_obs={c.n_obs}, got {c.n_obs_images}")

@@ -34,6 +34,9 @@ class STNSettings:
 
     @classmethod
     def from_config(cls, config: PolicyConfig) -> STNSettings:
+        from anyview.data.background import check_config
+
+        check_config(config)  # refuses background removal: the canonical target would stay unmasked
         extra = dict(config.extra or {})
         unknown = sorted(k for k in extra if k.startswith("stn_") and k not in STN_DEFAULTS)
         if unknown:

@@ -58,7 +58,7 @@ class StickPusher(Expert):
     """Closed loop: pushes the stick's rear end along the passage axis and steers sideways
     so the push line passes the stick's centre (a stick pushed end-on turns away otherwise)."""
 
-    def __init__(self, task: "PushStick", scene: Scene, speed: float = 0.012, gain: float = 0.5, k_axis: float = 2.0):
+    def __init__(self, task: PushStick, scene: Scene, speed: float = 0.012, gain: float = 0.5, k_axis: float = 2.0):
         self.task, self.scene, self.speed = task, scene, speed
         self.gain, self.k_axis = gain, k_axis
         self.start = start_state(scene)
