@@ -13,7 +13,7 @@ import sys
 import pytest
 
 from anyview.benchmark import run_benchmark
-from anyview.benchmark.jobs import JobFailedError, closure
+from anyview.benchmark.jobs import JobFailedError, closure, run_job
 from anyview.benchmark.suites import SCALES, Builder, Scale, build_suite
 from anyview.errors import AnyviewError
 
@@ -105,3 +105,24 @@ def test_a_failing_job_stops_with_its_log(monkeypatch, tmp_path):
         run_benchmark("table2", "broken", tmp_path / "b", tasks=["lift_cube"], methods=["dp"], workers=1, progress=False)
     status = {json.loads(p.read_text())["kind"]: json.loads(p.read_text())["status"] for p in (tmp_path / "b" / "jobs").glob("*.json")}
     assert status == {"generate": "done", "train": "failed"}
+
+
+def test_a_killed_attempt_keeps_its_time(tmp_path, monkeypatch):
+    """A job killed mid-run (marker left "running") is charged until its log last changed."""
+    import os
+    import time
+
+    from anyview.benchmark import jobs as J
+
+    monkeypatch.setitem(SCALES, "tiny", TINY)
+    job = Builder(TINY, workers=1).dataset("lift_cube")
+    root = tmp_path / "b"
+    log = job.log(root)
+    log.parent.mkdir(parents=True)
+    log.write_text("half a run\n")
+    started = time.time() - 100
+    J._write_json(job.marker(root), {"status": "running", "started": time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(started))})
+    os.utime(log, (started + 60, started + 60))  # it died 60 s after it started
+    rec = run_job(job, root)
+    assert rec["status"] == "done" and 59 <= rec["wall_s_earlier_attempts"] <= 61
+    assert rec["wall_s"] > rec["wall_s_earlier_attempts"]

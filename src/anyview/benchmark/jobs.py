@@ -174,6 +174,12 @@ def run_job(job: Job, root: Path, env: dict[str, str] | None = None) -> dict:
               "deps": [d.hash for d in job.deps], "output": str(out), "command": cmd, "log": str(log),
               "status": "running", "started": time.strftime("%Y-%m-%dT%H:%M:%S")}  # fmt: skip
     prev = job.status(root) or {}
+    spent = float(prev.get("wall_s", 0.0))  # attempts that failed
+    if prev.get("status") == "running" and prev.get("started") and log.exists():
+        # Killed mid-run (no wall time recorded): it ran until its log last changed.
+        started = time.mktime(time.strptime(prev["started"], "%Y-%m-%dT%H:%M:%S"))
+        spent += max(0.0, log.stat().st_mtime - started)
+    record["wall_s_earlier_attempts"] = spent
     _write_json(job.marker(root), record)
     t0 = time.perf_counter()
     with open(log, "a") as f:
@@ -183,9 +189,7 @@ def run_job(job: Job, root: Path, env: dict[str, str] | None = None) -> dict:
                             env={**os.environ, **(env or {})}).returncode  # fmt: skip
     wall = time.perf_counter() - t0
     # A resumed job's time adds to what its interrupted attempts already spent.
-    record.update(
-        wall_s=wall + float(prev.get("wall_s", 0.0)), finished=time.strftime("%Y-%m-%dT%H:%M:%S"), returncode=rc
-    )
+    record.update(wall_s=wall + spent, finished=time.strftime("%Y-%m-%dT%H:%M:%S"), returncode=rc)
     if rc != 0:
         record["status"] = "failed"
         _write_json(job.marker(root), record)

@@ -219,9 +219,14 @@ def write_report(root: Path, suites: dict[str, tuple[dict, list[Table]]]) -> tup
             made = plot_data_size(t, root, plot) if name == "data_size" else plot_table(t, root, plot)
             if made:
                 md += [f"![{t.title}]({os.path.relpath(made, root)})", ""]
-            times = [r["train_s"] for c in t.cells if (r := cell_result(c.job, root)) and r["train_s"] is not None]
+            done_cells = [r for c in t.cells if (r := cell_result(c.job, root))]
+            times = [r["train_s"] for r in done_cells if r["train_s"] is not None]
+            if done_cells:
+                seeds = sorted({(r["seed_first"], r["seed_last"], r["n_episodes"]) for r in done_cells})
+                md += ["Evaluation: " + "; ".join(f"{n} episodes, seeds {a}–{b}" for a, b, n in seeds) + "."]
             if times:
-                md += [f"Training time per cell (all stages): {min(times) / 60:.1f}–{max(times) / 60:.1f} min.", ""]
+                md += [f"Training time per cell (all stages, wall clock): {min(times) / 60:.1f}–{max(times) / 60:.1f} min."]
+            md.append("")
         rows += csv_rows(name, tables, root)
     md_path, csv_path = root / "results.md", root / "results.csv"
     md_path.write_text("\n".join(md))
