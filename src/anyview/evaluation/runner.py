@@ -59,7 +59,8 @@ def _describe(cfg: EvalConfig) -> dict:
     ck = load_checkpoint(cfg.checkpoint)
     pc = ck.get("policy_config") or {}
     return {"policy": pc.get("policy"), "n_obs": pc.get("n_obs", 8), "horizon": pc.get("horizon", 8),
-            "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step")}  # fmt: skip
+            "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
+            "background_removal": pc.get("background_removal", "none")}  # fmt: skip
 
 
 def _make_agent(cfg: EvalConfig, desc: dict):
@@ -229,6 +230,7 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "sampler": cfg.sampler,  # None: the policy's trained setting
         "inference_steps": cfg.inference_steps,
         "calib_source": "estimated" if cfg.estimator else "exact",
+        "background_removal": desc.get("background_removal", "none"),  # the checkpoint's setting
         "estimator": cfg.estimator,
         "image_size": desc["image_size"],
         "seeds": [s.seed for s in specs],
