@@ -65,8 +65,9 @@ class Job:
     def log(self, root: Path) -> Path:
         return root / "logs" / f"{self.name}-{self.hash}.log"
 
-    def argv(self, root: Path) -> list[str]:
-        """The anyview command (without the interpreter) that produces this job's output."""
+    def argv(self, root: Path, resume: bool = False) -> list[str]:
+        """The anyview command (without the interpreter) that produces this job's output;
+        ``resume``: continue a store that an earlier attempt left unfinished."""
         c = self.config
         out = str(self.path(root))
         if self.kind == "generate":
@@ -74,7 +75,7 @@ class Job:
                  "--image-size", str(c["image_size"]), "--view-space", c["view_space"], "--out", out]  # fmt: skip
             if c.get("canonical"):
                 a.append("--canonical-view")
-            if self.path(root).exists():
+            if resume:
                 a.append("--resume")
         elif self.kind == "train":
             (data, *init) = self.deps
@@ -165,7 +166,8 @@ def run_job(job: Job, root: Path, env: dict[str, str] | None = None) -> dict:
         shutil.rmtree(out)  # cut short before the store existed: nothing to resume
     if job.kind == "eval" and out.exists():
         shutil.rmtree(out)
-    cmd = job.command(root)
+    resume = job.kind == "generate" and out.exists()
+    cmd = shlex.join(["anyview", *job.argv(root, resume)])
     log = job.log(root)
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(root / "commands.sh", "a") as f:
@@ -185,7 +187,7 @@ def run_job(job: Job, root: Path, env: dict[str, str] | None = None) -> dict:
     with open(log, "a") as f:
         f.write(f"$ {cmd}\n")
         f.flush()
-        rc = subprocess.run([sys.executable, "-m", "anyview", *job.argv(root)], stdout=f, stderr=subprocess.STDOUT, check=False,
+        rc = subprocess.run([sys.executable, "-m", "anyview", *job.argv(root, resume)], stdout=f, stderr=subprocess.STDOUT, check=False,
                             env={**os.environ, **(env or {})}).returncode  # fmt: skip
     wall = time.perf_counter() - t0
     # A resumed job's time adds to what its interrupted attempts already spent.

@@ -62,7 +62,7 @@ def _fmt_cell(r: dict | None, paper: float | None, rel: str) -> str:
     p = f" · paper {paper:g}%" if paper is not None else ""
     if r is None:
         return f"—{p}"
-    return f"[{r['pc_success']:.0f}% ({r['ci95_low']:.0f}–{r['ci95_high']:.0f})]({rel}){p}"
+    return f"[{r['pc_success']:.0f}% ({r['ci95_low']:.1f}–{r['ci95_high']:.1f})]({rel}){p}"
 
 
 def _col_label(c: str) -> str:
@@ -101,7 +101,7 @@ def csv_rows(suite: str, tables: list[Table], root: Path) -> list[dict]:
                 "ci95_low": r.get("ci95_low"), "ci95_high": r.get("ci95_high"), "paper_pc_success": t.paper.get((c.row, c.col)),
                 "seeds": f"{r['seed_first']}-{r['seed_last']}" if r else None, "train_s": r.get("train_s"), "eval_s": r.get("eval_s"),
                 "estimate_centre_mm_median": r.get("estimate_centre_mm_median"), "estimate_rot_deg_median": r.get("estimate_rot_deg_median"),
-                "eval_info": r.get("eval_info"), "commands": " && ".join(j.command(root) for j in chain),
+                "eval_info": os.path.relpath(r["eval_info"], root) if r else None, "commands": " && ".join(j.command(root) for j in chain),
             })  # fmt: skip
     return rows
 
