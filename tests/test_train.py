@@ -10,13 +10,7 @@ import torch
 from anyview.data.generate import generate
 from anyview.train import TrainConfig, TrainingError, load_checkpoint, load_policy, train
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
