@@ -6,7 +6,6 @@ rebuilds from its weights, refuses stores without canonical frames, and trains e
 from __future__ import annotations
 
 import shutil
-from collections.abc import Iterator
 from dataclasses import replace
 
 import numpy as np
@@ -41,12 +40,7 @@ BASE = PolicyConfig(
 NAMES = ("stn_dp", "stn_bct")
 
 
-@pytest.fixture(scope="module", autouse=True)
-def single_thread() -> Iterator[None]:
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 # ---------------------------------------------------------------- canonical-view generation

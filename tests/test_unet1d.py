@@ -12,7 +12,6 @@ condition width; input_dim only touches the first and last convs.
 from __future__ import annotations
 
 import copy
-from collections.abc import Iterator
 
 import pytest
 import torch
@@ -35,14 +34,7 @@ def inputs(batch: int, horizon: int, seed: int = 1) -> tuple[torch.Tensor, torch
     return sample, timestep, cond
 
 
-@pytest.fixture(scope="module", autouse=True)
-def single_thread() -> Iterator[None]:
-    # These nets are tiny: with a second busy process on a 2-core box, torch's intra-op threads
-    # spin against each other and the module takes ~40 s instead of ~3 s.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
