@@ -10,6 +10,7 @@ from policy_helpers import predict, tiny_normalizer
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
+from anyview.nn.unet1d import Batch1Matmul
 from anyview.policies import DIFFUSION_POLICIES, PolicyConfig, make_policy
 from anyview.policies.cal_dp.modeling import CalibrationDiffusionPolicy
 from anyview.policies.dp.modeling import DiffusionPolicy
@@ -85,6 +86,29 @@ def test_predict_shape_and_determinism(normalizer: Normalizer, name: str, sample
     assert not torch.equal(a, predict(policy, obs, seed=124))
     loss = policy.compute_loss(make_batch())
     assert loss.ndim == 0 and torch.isfinite(loss)
+
+
+@pytest.mark.parametrize("name", (*DIFFUSION_POLICIES, "dp3"))
+def test_batch1_prediction_equals_the_native_conv_path(normalizer: Normalizer, name: str) -> None:
+    """At batch 1 (the evaluator's case) the UNet's convs run as matmuls: the same actions."""
+    policy = build(normalizer, policy=name)
+    if name.startswith("cal_"):
+        policy.start_stage2()
+    obs = {k: v[:1] for k, v in make_batch().items()}
+    fast = predict(policy, obs)
+    try:
+        Batch1Matmul.enabled = False
+        native = predict(policy, obs)
+    finally:
+        Batch1Matmul.enabled = True
+    assert torch.allclose(fast, native, atol=1e-5), (fast - native).abs().max()
+
+
+def test_zero_gate_stage2_starts_as_the_dp_at_batch1(normalizer: Normalizer) -> None:
+    dp = build(normalizer)
+    cal = stage2(normalizer, dp, cal_fusion="zero_gate")
+    obs = {k: v[:1] for k, v in make_batch().items()}
+    assert torch.equal(predict(cal, obs), predict(dp, obs))
 
 
 @pytest.mark.parametrize("name", ["dp", "fp"])

@@ -16,7 +16,7 @@ import copy
 import pytest
 import torch
 
-from anyview.nn.unet1d import ConditionalUnet1D, Encoded, ShortConv1d
+from anyview.nn.unet1d import Batch1Matmul, ConditionalUnet1D, Conv1d, ConvTranspose1d, Encoded, ShortConv1d
 
 INPUT_DIM, COND_DIM, DOWN = 7, 12, (32, 64, 128)
 
@@ -171,10 +171,93 @@ def test_short_conv_equals_conv1d(length: int) -> None:
     x = torch.randn(3, 6, length)
     with torch.no_grad():
         assert torch.allclose(short(x), ref(x), atol=1e-5)
-        with torch.no_grad():
-            ref.weight.mul_(2.0)  # the no-grad weight cache must notice in-place updates
-            short.weight.mul_(2.0)
-        assert torch.allclose(short(x), ref(x), atol=1e-5)
     x.requires_grad_(True)
     short(x).sum().backward()
     assert x.grad is not None and short.weight.grad is not None
+
+
+# (in, out, kernel, stride, padding): the UNet's same-padded, 1x1 and stride-2 convs, and more.
+CONVS = [(6, 10, 5, 1, 2), (6, 10, 3, 1, 1), (6, 10, 1, 1, 0), (6, 10, 3, 2, 1), (4, 5, 4, 2, 0), (4, 5, 3, 3, 2)]
+
+
+@pytest.mark.parametrize("spec", CONVS)
+@pytest.mark.parametrize("length", [1, 2, 3, 4, 8, 9])
+def test_batch1_matmul_conv_equals_native(spec: tuple[int, ...], length: int) -> None:
+    cin, cout, k, stride, pad = spec
+    if length + 2 * pad < k:
+        pytest.skip("no output")
+    torch.manual_seed(0)
+    ref = torch.nn.Conv1d(cin, cout, k, stride, pad)
+    ours = Conv1d(cin, cout, k, stride, pad)
+    ours.load_state_dict(ref.state_dict())
+    x = torch.randn(1, cin, length)
+    with torch.no_grad():
+        got = ours(x)
+        assert ours._plan is not None, "batch 1 without autograd must take the matmul path"
+        assert got.shape == ref(x).shape and torch.allclose(got, ref(x), atol=1e-5)
+
+
+@pytest.mark.parametrize("spec", [(6, 10, 4, 2, 1), (6, 10, 3, 2, 1), (4, 5, 3, 1, 1), (4, 5, 5, 3, 0)])
+@pytest.mark.parametrize("length", [1, 2, 4, 7])
+def test_batch1_matmul_conv_transpose_equals_native(spec: tuple[int, ...], length: int) -> None:
+    cin, cout, k, stride, pad = spec
+    torch.manual_seed(0)
+    ref = torch.nn.ConvTranspose1d(cin, cout, k, stride, pad)
+    ours = ConvTranspose1d(cin, cout, k, stride, pad)
+    ours.load_state_dict(ref.state_dict())
+    x = torch.randn(1, cin, length)
+    with torch.no_grad():
+        got = ours(x)
+        assert ours._plan is not None
+        assert got.shape == ref(x).shape and torch.allclose(got, ref(x), atol=1e-5)
+
+
+def test_batch1_plan_follows_weight_updates() -> None:
+    """The prepared weights are cached; in-place updates (optimiser, EMA, load_state_dict) and a
+    bias-only change must each invalidate them."""
+    torch.manual_seed(0)
+    ref = torch.nn.Conv1d(6, 10, 5, padding=2)
+    ours = ShortConv1d(6, 10, 5, padding=2)
+    ours.load_state_dict(ref.state_dict())
+    x = torch.randn(1, 6, 4)
+    with torch.no_grad():
+        ours(x)
+        for change in (lambda m: m.weight.mul_(2.0), lambda m: m.bias.add_(1.0)):
+            change(ref), change(ours)
+            assert torch.allclose(ours(x), ref(x), atol=1e-5)
+        other = torch.nn.Conv1d(6, 10, 5, padding=2)
+        ref.load_state_dict(other.state_dict()), ours.load_state_dict(other.state_dict())
+        assert torch.allclose(ours(x), ref(x), atol=1e-5)
+
+
+def test_batch1_under_inference_mode() -> None:
+    """Weights made under inference_mode have no version counter; the path must still be right."""
+    torch.manual_seed(0)
+    with torch.inference_mode():
+        conv = Conv1d(6, 10, 3, padding=1)
+        x = torch.randn(1, 6, 4)
+        first = conv(x)
+        conv.weight.mul_(2.0)
+        assert torch.allclose(conv(x), torch.nn.functional.conv1d(x, conv.weight, conv.bias, padding=1), atol=1e-5)
+        assert not torch.allclose(first, conv(x))
+
+
+def test_batch1_with_autograd_keeps_the_native_path() -> None:
+    torch.manual_seed(0)
+    conv = Conv1d(6, 10, 3, padding=1)
+    x = torch.randn(1, 6, 4, requires_grad=True)
+    conv(x).square().sum().backward()
+    assert conv._plan is None and conv.weight.grad is not None and x.grad is not None
+
+
+@pytest.mark.parametrize("horizon", [8, 5, 16])
+def test_unet_batch1_matmul_path_equals_native(net: ConditionalUnet1D, horizon: int) -> None:
+    sample, timestep, cond = inputs(1, horizon)
+    with torch.no_grad():
+        fast = net(sample, timestep, cond, net.precompute_cond(cond))
+        try:
+            Batch1Matmul.enabled = False
+            native = net(sample, timestep, cond, net.precompute_cond(cond))
+        finally:
+            Batch1Matmul.enabled = True
+    assert torch.allclose(fast, native, atol=1e-5), (fast - native).abs().max()

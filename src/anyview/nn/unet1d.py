@@ -27,12 +27,18 @@ the work (the condition is ~1,600 wide) and does not change across the denoising
 sample, so :meth:`ConditionalUnet1D.precompute_cond` computes it once; each step then costs one
 small matmul per UNet part (all FiLM layers of the part at once). Results equal the plain path up
 to float rounding.
+
+Batch 1: closed-loop control predicts one observation at a time, where a UNet call is ~300 tiny
+ops and fixed per-op costs dominate. Every conv then runs as two matmuls (:class:`Batch1Matmul`)
+and the residual blocks call their convs without nn.Module's call machinery; training (batch > 1
+or autograd) takes the native kernels.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -67,14 +73,16 @@ class FilmCache:
         # Column slices of the weights are strided views, which F.linear takes without a copy.
         self.global_part = torch.cat([F.linear(mish_g, lin.weight[:, step_dim:], lin.bias) for lin in linears], 1)
         self.step_weight = torch.cat([lin.weight[:, :step_dim] for lin in linears], 0)
-        self.sizes = [lin.out_features for lin in linears]
+        # Each layer's output is [scale, bias]: one split gives all halves, shaped [B, C, 1].
+        self.halves = [lin.out_features // 2 for lin in linears for _ in range(2)]
         self.batch = global_cond.shape[0]
 
-    def films(self, step: Tensor) -> tuple[Tensor, ...]:
-        """Per-layer FiLM outputs [B, 2 * channels] for step embeddings [B, step_dim]."""
+    def films(self, step: Tensor) -> list[tuple[Tensor, Tensor]]:
+        """Per-layer FiLM (scale, bias), each [B, channels, 1], for step embeddings [B, step_dim]."""
         if step.shape[0] != self.batch:
             raise ValueError(f"FiLM cache built for batch {self.batch}, got step embeddings of batch {step.shape[0]}")
-        return (F.linear(F.mish(step), self.step_weight) + self.global_part).split(self.sizes, dim=1)
+        out = torch.addmm(self.global_part, F.mish(step), self.step_weight.t()).unsqueeze(-1).split(self.halves, dim=1)
+        return list(zip(out[0::2], out[1::2]))
 
 
 @dataclass
@@ -95,52 +103,122 @@ class SinusoidalPosEmb(nn.Module):
     def forward(self, t: Tensor) -> Tensor:
         half = self.dim // 2
         freqs = torch.exp(torch.arange(half, device=t.device, dtype=torch.float32) * (-math.log(10000.0) / (half - 1)))
-        args = t.float()[:, None] * freqs[None, :]
+        args = torch.outer(t.float(), freqs)
         return torch.cat([args.sin(), args.cos()], dim=-1)
 
 
-class ShortConv1d(nn.Conv1d):
-    """A 'same'-padded stride-1 Conv1d that is faster on the UNet's short deep levels (CPU).
+class Batch1Matmul:
+    """Mixin for ``nn.Conv1d`` / ``nn.ConvTranspose1d``: at batch 1 without autograd, two matmuls.
 
-    Same parameters and state-dict keys as ``nn.Conv1d``. When the sequence is shorter than the
-    kernel, taps farther than ``T - 1`` from the centre only ever see zero padding, so they are
-    dropped (exact), and the rest runs as one unfold + matmul: at T = 2..4 that is 1.2-3x faster
-    on 2 CPU cores than the native kernel, which at batch 1 falls back to a slow path. Longer
-    sequences keep the native kernel, which wins there.
+    At batch 1 (every closed-loop step of the evaluator) the native kernels of these tiny convs
+    cost 20-120 us each, mostly fixed overhead, and a DDIM-10 prediction runs ~400 of them. A 1-D
+    convolution is ``y = sum_j W_j x S_j``, with ``S_j`` the 0/1 matrix that moves input step
+    ``i`` to output step ``o`` for tap ``j``; so one call is ``Z = x^T [W_0 ... W_k]`` (one matmul
+    against the weight pre-arranged as [in, taps * out], the operand layout MKL runs fastest with
+    a few rows) and ``y = Z^T S`` (a second, tiny matmul that also adds the bias). Taps that only
+    ever meet padding are dropped from both. The arranged weight is cached; its key notices
+    optimiser steps, EMA copies and ``load_state_dict`` (all in place, so they bump the version
+    counter) and moves to another device. Exact up to float rounding (tests: 1e-5); 1.4-4x faster
+    per conv, 2.4-2.7x per DDIM-10 prediction (``benchmarks/inference_speed.py``).
     """
 
-    _taps_key: tuple | None = None
-    _taps_cache: Tensor | None = None
+    enabled: ClassVar[bool] = True  # False: the native kernels everywhere (benchmarks, tests)
+    _plan_key: tuple | None = None
+    _plan: tuple | None = None
+
+    @staticmethod
+    def _batch1_ok(x: Tensor) -> bool:
+        return x.shape[0] == 1 and Batch1Matmul.enabled and not torch.is_grad_enabled()
+
+    def _batch1(self, x: Tensor) -> Tensor:
+        t_in = x.shape[-1]
+        # _parameters, not self.weight: nn.Module's attribute fallback costs ~1 us a call here.
+        w, b = self._parameters["weight"], self._parameters["bias"]
+        try:
+            key = (t_in, w.data_ptr(), w._version, -1 if b is None else b._version)
+        except RuntimeError:  # weights made under inference_mode keep no version: never cache
+            key = None
+        if key is None or self._plan_key != key:
+            self._plan = self._make_plan(t_in)
+            self._plan_key = key
+        wt, shift, bias = self._plan
+        # Batched (bmm) forms keep the leading 1 without select / unsqueeze calls, which cost
+        # as much as the arithmetic at this size.
+        z = torch.bmm(x.mT, wt)  # [1, T_in, taps * out]
+        if shift is None:  # a 1x1 convolution: no shifting to do
+            return z.mT if bias is None else torch.add(z.mT, bias)
+        zt = z.view(1, -1, self.out_channels).mT  # [1, out, T_in * taps]
+        return torch.bmm(zt, shift) if bias is None else torch.baddbmm(bias, zt, shift)
+
+    def _make_plan(self, t_in: int) -> tuple[Tensor, Tensor | None, Tensor | None]:
+        if self.groups != 1 or self.dilation[0] != 1 or self.padding_mode != "zeros" or isinstance(self.padding, str):
+            raise NotImplementedError("the batch-1 path covers groups=1, dilation=1, integer zero padding")
+        k, s, p = self.kernel_size[0], self.stride[0], self.padding[0]
+        transposed = isinstance(self, nn.ConvTranspose1d)
+        if transposed:
+            t_out = (t_in - 1) * s - 2 * p + k + self.output_padding[0]
+            pairs = [(i, j, s * i + j - p) for i in range(t_in) for j in range(k)]
+        else:
+            t_out = (t_in + 2 * p - k) // s + 1
+            pairs = [(s * o + j - p, j, o) for o in range(t_out) for j in range(k)]
+        pairs = [(i, j, o) for i, j, o in pairs if 0 <= i < t_in and 0 <= o < t_out]
+        taps = sorted({j for _, j, _ in pairs})
+        w = self.weight.detach()
+        # -> [in, taps, out]: Conv1d weights are [out, in, k], ConvTranspose1d ones [in, out, k].
+        w = w[:, :, taps].permute(0, 2, 1) if transposed else w[:, :, taps].permute(1, 2, 0)
+        wt = w.reshape(1, w.shape[0], -1).contiguous()  # [1, in, taps * out]
+        bias = None if self.bias is None else self.bias.detach().view(1, -1, 1).clone()
+        if k == 1 and s == 1 and p == 0:
+            return wt, None, bias
+        shift = torch.zeros(t_in, len(taps), t_out, dtype=wt.dtype, device=wt.device)
+        for i, j, o in pairs:
+            shift[i, taps.index(j), o] = 1.0
+        return wt, shift.view(1, t_in * len(taps), t_out), bias
+
+
+class Conv1d(Batch1Matmul, nn.Conv1d):
+    """``nn.Conv1d`` (same parameters and state-dict keys) with the batch-1 matmul path."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self._batch1(x) if self._batch1_ok(x) else super().forward(x)
+
+
+class ConvTranspose1d(Batch1Matmul, nn.ConvTranspose1d):
+    """``nn.ConvTranspose1d`` (same parameters and state-dict keys) with the batch-1 matmul path."""
+
+    def forward(self, x: Tensor, output_size: list[int] | None = None) -> Tensor:
+        if output_size is None and self._batch1_ok(x):
+            return self._batch1(x)
+        return super().forward(x, output_size)
+
+
+class ShortConv1d(Conv1d):
+    """A 'same'-padded stride-1 Conv1d that is also faster in training on the short deep levels.
+
+    When the sequence is shorter than the kernel, taps farther than ``T - 1`` from the centre
+    only ever see zero padding, so they are dropped (exact), and the rest runs as one unfold +
+    matmul: at T = 2..4 that is 1.2-3x faster on 2 CPU cores than the native kernel. Longer
+    sequences keep the native kernel, which wins there; batch 1 takes the matmul path.
+    """
 
     def forward(self, x: Tensor) -> Tensor:
         t, k = x.shape[-1], self.kernel_size[0]
+        if self._batch1_ok(x):
+            return self._batch1(x)
         if t >= k:
-            return super().forward(x)
+            return nn.Conv1d.forward(self, x)
         half = min(k // 2, t - 1)
         b = x.shape[0]
         cols = F.pad(x, (half, half)).unfold(2, 2 * half + 1, 1)  # [B, C, T, taps]
         cols = cols.permute(0, 2, 1, 3).reshape(b * t, -1)
-        out = torch.addmm(self.bias, cols, self._taps(half).t())
+        w = self.weight[..., k // 2 - half : k // 2 + half + 1]
+        out = torch.addmm(self.bias, cols, w.reshape(w.shape[0], -1).t())
         return out.view(b, t, -1).transpose(1, 2)
-
-    def _taps(self, half: int) -> Tensor:
-        """The weight's central ``2 * half + 1`` taps as [out, in * taps]."""
-        w, k = self.weight, self.kernel_size[0]
-        if half == k // 2:
-            return w.reshape(w.shape[0], -1)  # a view
-        trimmed = w[..., k // 2 - half : k // 2 + half + 1]
-        if torch.is_grad_enabled() and w.requires_grad:
-            return trimmed.reshape(w.shape[0], -1)
-        # Without autograd, keep the trimmed copy: copying the weight on every call costs more
-        # than the matmul at batch 1. The key notices optimiser steps and load_state_dict.
-        key = (half, w.data_ptr(), w._version)
-        if self._taps_key != key or self._taps_cache is None:
-            self._taps_cache = trimmed.reshape(w.shape[0], -1).clone()
-            self._taps_key = key
-        return self._taps_cache
 
 
 class Conv1dBlock(nn.Sequential):
+    """Conv, GroupNorm, Mish. A Sequential for its state-dict keys (0.weight, 1.weight, ...)."""
+
     def __init__(self, in_ch: int, out_ch: int, kernel_size: int, n_groups: int) -> None:
         if kernel_size % 2 == 0:
             raise ValueError(f"kernel_size must be odd ('same' padding), got {kernel_size}")
@@ -149,6 +227,23 @@ class Conv1dBlock(nn.Sequential):
             nn.GroupNorm(n_groups, out_ch),
             nn.Mish(),
         )
+
+    def forward(self, x: Tensor) -> Tensor:
+        return _conv_norm_mish(self, x)
+
+
+# At batch 1 a UNet call is ~300 tiny ops, and the Python around them (nn.Module.__call__,
+# attribute lookups, F.group_norm's checks) cost ~30% of a residual block (measured). These two
+# helpers let the UNet's own blocks skip that; anything else calls the modules as usual.
+def _conv(conv: Batch1Matmul, x: Tensor) -> Tensor:
+    """``conv(x)`` without the module-call machinery on the batch-1 path."""
+    return conv._batch1(x) if conv._batch1_ok(x) else conv(x)
+
+
+def _conv_norm_mish(block: Conv1dBlock, x: Tensor) -> Tensor:
+    conv, norm, _ = block._modules.values()
+    params = norm._parameters
+    return F.mish(torch.group_norm(_conv(conv, x), norm.num_groups, params["weight"], params["bias"], norm.eps, False))
 
 
 class ConditionalResidualBlock1D(nn.Module):
@@ -160,16 +255,23 @@ class ConditionalResidualBlock1D(nn.Module):
         self.block1 = Conv1dBlock(in_ch, out_ch, kernel_size, n_groups)
         self.block2 = Conv1dBlock(out_ch, out_ch, kernel_size, n_groups)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_ch))
-        self.residual = nn.Conv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
+        self.residual = Conv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
+        self._residual_conv = in_ch != out_ch
 
     def forward(self, x: Tensor, cond: Tensor) -> Tensor:
-        return self.forward_film(x, self.film(cond))
+        return self.forward_film(x, self.split_film(self.film(cond)))
 
-    def forward_film(self, x: Tensor, film: Tensor) -> Tensor:
-        """``film``: this layer's FiLM output [B, 2 * out_ch] (from ``self.film`` or a FilmCache)."""
+    @staticmethod
+    def split_film(film: Tensor) -> tuple[Tensor, Tensor]:
+        """A FiLM output [B, 2 * out_ch] as (scale, bias), each [B, out_ch, 1]."""
         scale, bias = film.unsqueeze(-1).chunk(2, dim=1)
-        out = torch.addcmul(bias, self.block1(x), scale)
-        return self.block2(out) + self.residual(x)
+        return scale, bias
+
+    def forward_film(self, x: Tensor, film: tuple[Tensor, Tensor]) -> Tensor:
+        """``film``: this layer's (scale, bias) (from :meth:`split_film` or a FilmCache)."""
+        scale, bias = film
+        out = torch.addcmul(bias, _conv_norm_mish(self.block1, x), scale)
+        return _conv_norm_mish(self.block2, out) + (_conv(self.residual, x) if self._residual_conv else x)
 
 
 class DownLevel(nn.Module):
@@ -180,9 +282,9 @@ class DownLevel(nn.Module):
         self.res1 = ConditionalResidualBlock1D(in_ch, out_ch, cond_dim, kernel_size, n_groups)
         self.res2 = ConditionalResidualBlock1D(out_ch, out_ch, cond_dim, kernel_size, n_groups)
         # padding=1 gives ceil(T/2), so odd lengths survive; the up path trims back exactly.
-        self.down = nn.Conv1d(out_ch, out_ch, 3, stride=2, padding=1) if downsample else nn.Identity()
+        self.down = Conv1d(out_ch, out_ch, 3, stride=2, padding=1) if downsample else nn.Identity()
 
-    def forward(self, x: Tensor, films: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+    def forward(self, x: Tensor, films: list[tuple[Tensor, Tensor]]) -> tuple[Tensor, Tensor]:
         skip = self.res2.forward_film(self.res1.forward_film(x, films[0]), films[1])
         return self.down(skip), skip
 
@@ -192,9 +294,9 @@ class UpLevel(nn.Module):
         super().__init__()
         self.res1 = ConditionalResidualBlock1D(in_ch, out_ch, cond_dim, kernel_size, n_groups)
         self.res2 = ConditionalResidualBlock1D(out_ch, out_ch, cond_dim, kernel_size, n_groups)
-        self.up = nn.ConvTranspose1d(out_ch, out_ch, 4, stride=2, padding=1) if upsample else None
+        self.up = ConvTranspose1d(out_ch, out_ch, 4, stride=2, padding=1) if upsample else None
 
-    def forward(self, x: Tensor, skip: Tensor, films: tuple[Tensor, Tensor], out_len: int) -> Tensor:
+    def forward(self, x: Tensor, skip: Tensor, films: list[tuple[Tensor, Tensor]], out_len: int) -> Tensor:
         x = self.res2.forward_film(self.res1.forward_film(torch.cat([x, skip], dim=1), films[0]), films[1])
         if self.up is not None:
             # The transposed conv doubles the length; trimming undoes ceil() from an odd downsample.
@@ -258,11 +360,13 @@ class UnetEncoder(nn.Module):
         return enc
 
 
-def _films(blocks: list[ConditionalResidualBlock1D], enc: Encoded, cache: FilmCache | None) -> tuple[Tensor, ...]:
+def _films(
+    blocks: list[ConditionalResidualBlock1D], enc: Encoded, cache: FilmCache | None
+) -> list[tuple[Tensor, Tensor]]:
     if cache is not None:
         return cache.films(enc.step)
     cond = enc.cond
-    return tuple(block.film(cond) for block in blocks)
+    return [block.split_film(block.film(cond)) for block in blocks]
 
 
 class UnetDecoder(nn.Module):
@@ -330,7 +434,7 @@ class ConditionalUnet1D(nn.Module):
         self.decoder_modules = UnetDecoder(cond_dim, down_dims, kernel_size, n_groups)
         self.final_modules = nn.Sequential(
             Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups),
-            nn.Conv1d(down_dims[0], input_dim, 1),
+            Conv1d(down_dims[0], input_dim, 1),
         )
 
     def precompute_cond(self, global_cond: Tensor) -> UnetCondCache:

@@ -74,7 +74,8 @@ class DiffusionObjective:
         x = randn(shape, generator, device)
         for t in sched.timesteps:
             eps = net_fn(x, t.to(device))
-            x = sched.step(eps, t, x, generator=generator).prev_sample
+            # An int step: with a tensor, the scheduler's table lookups cost ~20% of its step.
+            x = sched.step(eps, int(t), x, generator=generator).prev_sample
         return x
 
 
