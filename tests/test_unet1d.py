@@ -176,39 +176,29 @@ def test_short_conv_equals_conv1d(length: int) -> None:
     assert x.grad is not None and short.weight.grad is not None
 
 
-# (in, out, kernel, stride, padding): the UNet's same-padded, 1x1 and stride-2 convs, and more.
+# (in, out, kernel, stride, padding): the UNet's same-padded, 1x1, stride-2 and transposed
+# convs, and others that the matmul path must get right as well.
 CONVS = [(6, 10, 5, 1, 2), (6, 10, 3, 1, 1), (6, 10, 1, 1, 0), (6, 10, 3, 2, 1), (4, 5, 4, 2, 0), (4, 5, 3, 3, 2)]
+CONV_TRANSPOSES = [(6, 10, 4, 2, 1), (6, 10, 3, 2, 1), (4, 5, 3, 1, 1), (4, 5, 5, 3, 0)]
+CASES = [(Conv1d, torch.nn.Conv1d, spec) for spec in CONVS] + [
+    (ConvTranspose1d, torch.nn.ConvTranspose1d, spec) for spec in CONV_TRANSPOSES
+]
 
 
-@pytest.mark.parametrize("spec", CONVS)
-@pytest.mark.parametrize("length", [1, 2, 3, 4, 8, 9])
-def test_batch1_matmul_conv_equals_native(spec: tuple[int, ...], length: int) -> None:
+@pytest.mark.parametrize(("ours_cls", "ref_cls", "spec"), CASES)
+@pytest.mark.parametrize("length", [1, 2, 3, 4, 7, 8, 9])
+def test_batch1_matmul_conv_equals_native(ours_cls: type, ref_cls: type, spec: tuple[int, ...], length: int) -> None:
     cin, cout, k, stride, pad = spec
-    if length + 2 * pad < k:
+    if ref_cls is torch.nn.Conv1d and length + 2 * pad < k:
         pytest.skip("no output")
     torch.manual_seed(0)
-    ref = torch.nn.Conv1d(cin, cout, k, stride, pad)
-    ours = Conv1d(cin, cout, k, stride, pad)
+    ref = ref_cls(cin, cout, k, stride, pad)
+    ours = ours_cls(cin, cout, k, stride, pad)
     ours.load_state_dict(ref.state_dict())
     x = torch.randn(1, cin, length)
     with torch.no_grad():
         got = ours(x)
         assert ours._plan is not None, "batch 1 without autograd must take the matmul path"
-        assert got.shape == ref(x).shape and torch.allclose(got, ref(x), atol=1e-5)
-
-
-@pytest.mark.parametrize("spec", [(6, 10, 4, 2, 1), (6, 10, 3, 2, 1), (4, 5, 3, 1, 1), (4, 5, 5, 3, 0)])
-@pytest.mark.parametrize("length", [1, 2, 4, 7])
-def test_batch1_matmul_conv_transpose_equals_native(spec: tuple[int, ...], length: int) -> None:
-    cin, cout, k, stride, pad = spec
-    torch.manual_seed(0)
-    ref = torch.nn.ConvTranspose1d(cin, cout, k, stride, pad)
-    ours = ConvTranspose1d(cin, cout, k, stride, pad)
-    ours.load_state_dict(ref.state_dict())
-    x = torch.randn(1, cin, length)
-    with torch.no_grad():
-        got = ours(x)
-        assert ours._plan is not None
         assert got.shape == ref(x).shape and torch.allclose(got, ref(x), atol=1e-5)
 
 
