@@ -56,16 +56,18 @@ def quat_to_mat(q: ArrayLike) -> Array:
     """Rotation matrix of a (not necessarily unit) quaternion."""
     q = np.asarray(q, dtype=np.float64)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    r = np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )  # fmt: skip
+    r = np.stack(quat_to_mat_entries(*np.moveaxis(q, -1, 0)), axis=-1)
     return r.reshape(q.shape[:-1] + (3, 3))
+
+
+def quat_to_mat_entries(w, x, y, z) -> list:
+    """The nine row-major entries of the rotation of a unit quaternion, as plain arithmetic on
+    its components: numpy here, torch in :mod:`anyview.nn.pose`, one formula for both."""
+    return [
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ]  # fmt: skip
 
 
 def mat_to_quat(r: ArrayLike) -> Array:

@@ -6,19 +6,13 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from anyview.geometry import quat_to_mat_entries
+
 
 def quat_to_mat(q: Tensor) -> Tensor:
     """Rotation matrices [..., 3, 3] of quaternions [..., 4] ``[w, x, y, z]`` (normalised here)."""
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    w, x, y, z = q.unbind(-1)
-    r = torch.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        dim=-1,
-    )  # fmt: skip
+    r = torch.stack(quat_to_mat_entries(*q.unbind(-1)), dim=-1)
     return r.view(*q.shape[:-1], 3, 3)
 
 
