@@ -72,7 +72,7 @@ class FilmCache:
         linears = [block.film[1] for block in blocks]
         # Column slices of the weights are strided views, which F.linear takes without a copy.
         self.global_part = torch.cat([F.linear(mish_g, lin.weight[:, step_dim:], lin.bias) for lin in linears], 1)
-        self.step_weight = torch.cat([lin.weight[:, :step_dim] for lin in linears], 0)
+        self.step_weight_t = torch.cat([lin.weight[:, :step_dim] for lin in linears], 0).t()  # [step_dim, total]
         # Each layer's output is [scale, bias]: one split gives all halves, shaped [B, C, 1].
         self.halves = [lin.out_features // 2 for lin in linears for _ in range(2)]
         self.batch = global_cond.shape[0]
@@ -81,7 +81,7 @@ class FilmCache:
         """Per-layer FiLM (scale, bias), each [B, channels, 1], for step embeddings [B, step_dim]."""
         if step.shape[0] != self.batch:
             raise ValueError(f"FiLM cache built for batch {self.batch}, got step embeddings of batch {step.shape[0]}")
-        out = torch.addmm(self.global_part, F.mish(step), self.step_weight.t()).unsqueeze(-1).split(self.halves, dim=1)
+        out = torch.addmm(self.global_part, F.mish(step), self.step_weight_t).unsqueeze(-1).split(self.halves, dim=1)
         return list(zip(out[0::2], out[1::2]))
 
 
