@@ -22,20 +22,12 @@ import anyview  # noqa: F401
 
 def heldout_error(checkpoint: str, batch: int = 64, seed: int = 0) -> dict:
     from anyview.data.dataset import FreeViewDataset
+    from anyview.evaluation.probes import run_meta
     from anyview.train import load_checkpoint, load_policy
 
     ck = load_checkpoint(checkpoint)
     cfg = ck["config"]
-    run = Path(checkpoint)
-    # The run folder's config.yaml lists its validation episodes (stage folders: the parent's).
-    for cand in (run, run.parent, run.parent.parent, run.parent.parent.parent):
-        if (cand / "config.yaml").exists():
-            import yaml
-
-            meta = yaml.safe_load((cand / "config.yaml").read_text())
-            break
-    else:
-        raise SystemExit(f"no config.yaml next to {checkpoint}")
+    meta = run_meta(checkpoint)
     val = meta["val_episodes"]
     if not val:
         raise SystemExit(f"{checkpoint}: the run has no validation episodes")

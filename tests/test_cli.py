@@ -29,7 +29,7 @@ def test_unknown_task_is_one_clear_line():
 def test_unknown_view_space_lists_the_valid_ones(tmp_path):
     out = tmp_path / "g.png"
     r = run("gallery", "--task", "lift_cube", "--view-space", "y9", "--out", str(out))
-    assert r.returncode == 2 and "valid view spaces: default, paper" in r.stderr
+    assert r.returncode == 2 and "valid view spaces: default, fixed, paper" in r.stderr
     assert not out.exists()
 
 

@@ -231,7 +231,7 @@ def test_bad_actions_are_rejected(env):
 def test_unknown_names():
     with pytest.raises(UnknownNameError, match="lift_cube"):
         FreeViewEnv("no_such_task")
-    with pytest.raises(UnknownNameError, match="default, paper"):
+    with pytest.raises(UnknownNameError, match="default, fixed, paper"):
         FreeViewEnv("lift_cube", view_space="nowhere")
 
 

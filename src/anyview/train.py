@@ -28,6 +28,7 @@ import json
 import math
 import os
 import random
+import re
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -39,10 +40,14 @@ from tqdm import tqdm
 
 from anyview import distributed as D
 from anyview.data.dataset import FreeViewDataset, Normalizer, split_episodes
+from anyview.config_types import check_types
 from anyview.errors import AnyviewError, BadConfigError
 from anyview.policies.base import PolicyConfig
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"  # the repo's configs/ (editable install)
+# The policies that take policy.privileged (the simulator's object poses in the state, rung 0 of
+# the diagnostic ladder) and policy.encoder=none (no image encoder).
+PRIVILEGED_POLICIES = ("dp", "fp")
 
 
 class TrainingError(AnyviewError):
@@ -82,6 +87,7 @@ class TrainConfig:
         unknown = set(d) - known
         if unknown:
             raise BadConfigError(f"unknown training config keys: {sorted(unknown)}")
+        check_types(cls, {k: v for k, v in d.items() if k != "policy"})
         pol = PolicyConfig.from_dict(d.pop("policy", {}))
         if "betas" in d:
             d["betas"] = tuple(d["betas"])
@@ -96,6 +102,9 @@ def load_preset(name: str) -> dict:
     return yaml.safe_load(path.read_text()) or {}
 
 
+_FLOAT_RE = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def apply_overrides(d: dict, overrides: list[str]) -> dict:
     """``key=value`` and ``policy.key=value`` (YAML-parsed values) onto a config dict."""
     d = json.loads(json.dumps(d))
@@ -104,6 +113,8 @@ def apply_overrides(d: dict, overrides: list[str]) -> dict:
             raise BadConfigError(f"override {item!r} is not key=value")
         key, raw = item.split("=", 1)
         value = yaml.safe_load(raw)
+        if isinstance(value, str) and _FLOAT_RE.fullmatch(value):
+            value = float(value)  # YAML 1.1 reads 1e-4 (no dot) as a string
         target = d
         parts = key.split(".")
         for p in parts[:-1]:
@@ -412,7 +423,9 @@ def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, ca
     n = open_store(dataset)["meta/episode_ends"].shape[0]
     train_eps, val_eps = split_episodes(n, cfg.val_fraction, cfg.seed)
     p = cfg.policy
-    ds = FreeViewDataset(dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical)
+    ds = FreeViewDataset(
+        dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical, privileged=p.privileged
+    )
     if ds.rgb.shape[1] != p.image_size:
         raise BadConfigError(f"{dataset} has {ds.rgb.shape[1]} px images; the policy expects image_size={p.image_size}")
     return ds, train_eps, val_eps
@@ -484,6 +497,11 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     from anyview.data.background import check_mode
 
     check_mode(cfg.policy.background_removal)  # before the store is even read
+    allowed = " and ".join(PRIVILEGED_POLICIES)
+    if cfg.policy.privileged and policy_name not in PRIVILEGED_POLICIES:
+        raise BadConfigError(f"policy.privileged (the simulator's object poses in the state) is for {allowed}, not {policy_name}")
+    if cfg.policy.encoder == "none" and policy_name not in PRIVILEGED_POLICIES:
+        raise BadConfigError(f"policy.encoder=none (a state-only policy) is for {allowed}, not {policy_name}")
     world, main = D.world_size(), D.is_main()
     local_batch_size(cfg.batch_size, world)
     # The ranks share the machine's cores: N processes of ``threads`` threads each would
@@ -505,6 +523,10 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     if init_ck is not None and init_ck["policy_config"]["policy"] != base_name:
         raise TrainingError(f"--init {init} is a {init_ck['policy_config']['policy']} checkpoint; {policy_name} needs a trained {base_name}")
     ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"))  # STN: canonical frames
+    if cfg.policy.privileged:  # state = 9-D robot state + the store's K object-pose values
+        from dataclasses import replace
+
+        cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
     normalizer: Normalizer = ds.normalizer
     cfg = _with_background_box(cfg, policy_name, ds.task)
     meta = {"dataset": str(dataset), "task": ds.task, "train_episodes": train_eps, "val_episodes": val_eps}

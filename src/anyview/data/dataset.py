@@ -8,6 +8,9 @@ Each sample is anchored at one frame t of an episode and holds
   - with ``canonical=True`` (stores from ``anyview generate --canonical-view``), the same
     ``n_obs`` frames seen from the store's fixed canonical camera: canonical_rgb uint8
     [n_obs,3,H,W] and canonical_depth float32 metres [n_obs,1,H,W] (the STN baselines' target).
+With ``privileged=True`` (sim-only; ``policy.privileged``) every frame's state is the 9-D robot
+state followed by the store's data/object_state [K] (the task objects' simulator poses), so
+``state`` is [n_obs, 9+K] and the normaliser is fitted over all 9+K dimensions.
 State and action are min-max normalised to [-1, 1] with statistics fitted once on the
 training episodes (:class:`Normalizer`, saved as JSON with a run).
 """
@@ -21,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from anyview.data.store import has_canonical, open_store
+from anyview.data.store import has_canonical, has_object_state, open_store
 from anyview.errors import BadConfigError
 
 
@@ -92,6 +95,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
         normalizer: Normalizer | None = None,
         task: str | None = None,
         canonical: bool = False,
+        privileged: bool = False,
     ):
         root = open_store(path)
         if task is not None and root.attrs.get("task") != task:
@@ -101,7 +105,13 @@ class FreeViewDataset(torch.utils.data.Dataset):
                 f"{path} has no canonical-view frames (the STN policies need them): "
                 "generate the store with `anyview generate ... --canonical-view`"
             )
+        if privileged and not has_object_state(root):
+            raise BadConfigError(
+                f"{path} has no data/object_state (policy.privileged needs the simulator's object poses): "
+                "regenerate the store with this anyview version (`anyview generate ...`)"
+            )
         self.canonical = bool(canonical)
+        self.privileged = bool(privileged)
         self.task = root.attrs.get("task")
         ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
         starts = np.concatenate([[0], ends[:-1]])
@@ -115,6 +125,8 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.rgb = np.asarray(root["data/rgb"][:][sel])
         self.depth = np.asarray(root["data/depth"][:][sel])
         self.state = np.asarray(root["data/state"][:][sel], np.float32)
+        if self.privileged:  # [N, 9] robot state + [N, K] object poses
+            self.state = np.concatenate([self.state, np.asarray(root["data/object_state"][:][sel], np.float32)], axis=1)
         self.action = np.asarray(root["data/action"][:][sel], np.float32)
         if self.canonical:
             self.canonical_rgb = np.asarray(root["data/canonical_rgb"][:][sel])

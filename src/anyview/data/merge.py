@@ -17,9 +17,11 @@ from anyview.data.store import (
     CANONICAL_DATA,
     DATA,
     META,
+    OBJECT_STATE,
     StoreError,
     StoreWriter,
     has_canonical,
+    object_state_dim,
     open_store,
 )
 
@@ -36,6 +38,15 @@ def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bo
     if len(canonical) > 1:
         raise StoreError("shards disagree on canonical_view: some were generated with --canonical-view, some without")
     camera = tuple(roots[0][f"meta/{k}"][...] for k in CANONICAL_CAMERA) if canonical == {True} else None
+    # The privileged object poses (data/object_state): all shards or none, of one width.
+    widths = {object_state_dim(r) for r in roots}
+    if len(widths) > 1:
+        shown = sorted("none" if w is None else str(w) for w in widths)
+        raise StoreError(
+            f"shards disagree on data/object_state (widths {shown}): some were resumed from stores "
+            "made before it was recorded; regenerate those shards"
+        )
+    k_obj = widths.pop()
     got = sorted(a.get("shard", [0, 1])[0] for a in attrs)
     if got != list(range(n)) or any(a.get("shard", [0, 1])[1] != n for a in attrs):
         raise StoreError(f"need shards 0..{n - 1} of {n} exactly once, got indices {got}")
@@ -50,7 +61,7 @@ def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bo
         raise StoreError(f"the shards hold {len(index)} episodes below seed {frontier + 1}, fewer than {episodes}: generate more per shard")
     merged = {k: v for k, v in attrs[0].items() if k not in ("shard", "last_tried_seed")}
     merged["shard"] = [0, 1]
-    writer = StoreWriter.create(out, merged, canonical=camera)
+    writer = StoreWriter.create(out, merged, canonical=camera, object_state_dim=k_obj)
     for seed, k, e in tqdm(index[:episodes], desc="merge", unit="ep", disable=not progress):
         r = roots[k]
         ends = r["meta/episode_ends"]
@@ -60,6 +71,8 @@ def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bo
         if camera is not None:  # the writer checks every shard's camera against the first's
             ep.update({name: r[f"data/{name}"][a:b] for name in CANONICAL_DATA})
             ep.update({name: r[f"meta/{name}"][...] for name in CANONICAL_CAMERA})
+        if k_obj is not None:
+            ep[OBJECT_STATE] = r[f"data/{OBJECT_STATE}"][a:b]
         writer.append(ep)
     writer.root.attrs["last_tried_seed"] = index[episodes - 1][0]
     return {"episodes": writer.n_episodes, "frames": writer.n_frames, "frontier_seed": frontier}

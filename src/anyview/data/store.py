@@ -12,6 +12,14 @@ render from one fixed canonical camera (the STN baselines' alignment target, SPE
 
 and the attribute ``canonical_view: true``. The SPEC §4 arrays are the same with or without them.
 
+Stores written by this anyview on also hold the task objects' simulator poses beside every frame
+(privileged, sim-only: :meth:`anyview.sim.tasks.base.Task.object_state`, read only by policies
+trained with ``policy.privileged=true``):
+
+    <name>.zarr/data/object_state   float32 [N, K]   K = the attribute ``object_state_dim`` (per task)
+
+Older stores have neither; they open and train exactly as before.
+
 Episodes are appended with ``episode_ends`` written last. zarr's local store writes every
 chunk and metadata file atomically (temporary file + rename), so a run killed at any point
 leaves whole committed episodes plus, at most, a tail of rows past the last committed
@@ -60,6 +68,9 @@ CANONICAL_CAMERA = {
     "canonical_extrinsics": Spec("float32", (4, 4)),
     "canonical_intrinsics": Spec("float32", (4,)),
 }
+# The optional privileged object poses: one row of K (the attribute ``object_state_dim``) per frame.
+OBJECT_STATE = "object_state"
+OBJECT_STATE_DTYPE = "float32"
 META = {
     "calib": Spec("float32", (7,)),
     "extrinsics": Spec("float32", (4, 4)),
@@ -76,10 +87,23 @@ def has_canonical(root: zarr.Group) -> bool:
     ) or any(f"meta/{k}" in root for k in CANONICAL_CAMERA)
 
 
+def has_object_state(root: zarr.Group) -> bool:
+    """Whether the store holds the privileged per-frame object poses (the array or its attribute)."""
+    return f"data/{OBJECT_STATE}" in root or root.attrs.get("object_state_dim") is not None
+
+
+def object_state_dim(root: zarr.Group) -> int | None:
+    """K of data/object_state [N, K], or None for a store without it."""
+    key = f"data/{OBJECT_STATE}"
+    return int(root[key].shape[1]) if key in root and len(root[key].shape) == 2 else None
+
+
 def _frame_arrays(root: zarr.Group) -> list[str]:
     names = list(DATA)
     if all(f"data/{k}" in root for k in CANONICAL_DATA):
         names += list(CANONICAL_DATA)
+    if f"data/{OBJECT_STATE}" in root:
+        names.append(OBJECT_STATE)
     return names
 
 
@@ -144,6 +168,17 @@ def open_store(path: str | Path, check_values: bool = True) -> zarr.Group:
             a = root[key]
             _require(str(a.dtype) == spec.dtype, path, f"array {key} has dtype {a.dtype}, expected {spec.dtype}")
             _require(tuple(a.shape) == spec.tail, path, f"array {key} has shape {a.shape}, expected {spec.tail}")
+    privileged = has_object_state(root)
+    if privileged:
+        key, k_obj = f"data/{OBJECT_STATE}", attrs.get("object_state_dim")
+        _require(key in root, path, f"array {key} is missing (the store has the attribute object_state_dim)")
+        _require(
+            isinstance(k_obj, int) and not isinstance(k_obj, bool) and k_obj >= 1, path,
+            f"attribute object_state_dim is {k_obj!r}, expected a positive integer (the width of {key})",
+        )  # fmt: skip
+        a = root[key]
+        _require(str(a.dtype) == OBJECT_STATE_DTYPE, path, f"array {key} has dtype {a.dtype}, expected {OBJECT_STATE_DTYPE}")
+        _require(tuple(a.shape[1:]) == (k_obj,), path, f"array {key} has shape {a.shape}, expected (N, {k_obj}) (object_state_dim)")
     ends = np.asarray(root["meta/episode_ends"][:])
     k = committed_episodes(root)
     n_frames = root["data/state"].shape[0]
@@ -156,10 +191,14 @@ def open_store(path: str | Path, check_values: bool = True) -> zarr.Group:
         for name in CANONICAL_DATA:
             n = root[f"data/{name}"].shape[0]
             _require(n == n_frames, path, f"array data/{name} has {n} rows, data/state has {n_frames}")
+    if privileged:
+        n = root[f"data/{OBJECT_STATE}"].shape[0]
+        _require(n == n_frames, path, f"array data/{OBJECT_STATE} has {n} rows, data/state has {n_frames}")
     _require(bool(np.all(np.diff(ends) > 0)) and (k == 0 or ends[0] > 0), path, "array meta/episode_ends is not strictly increasing")
     if check_values:
         keys = ["data/state", "data/action", "meta/calib", "meta/extrinsics", "meta/intrinsics"]
         keys += [f"meta/{k}" for k in CANONICAL_CAMERA] if canonical else []
+        keys += [f"data/{OBJECT_STATE}"] if privileged else []
         for key in keys:
             v = root[key][:]
             _require(bool(np.all(np.isfinite(v))), path, f"array {key} contains NaN or inf")
@@ -171,6 +210,9 @@ def store_summary(root: zarr.Group) -> dict:
     ends = np.asarray(root["meta/episode_ends"][:])
     lengths = np.diff(np.concatenate([[0], ends]))
     seeds = np.asarray(root["meta/seed"][:])
+    shapes = {f"{g}/{k}": list(root[f"{g}/{k}"].shape) for g, specs in _groups(root) for k in specs}
+    if f"data/{OBJECT_STATE}" in root:
+        shapes[f"data/{OBJECT_STATE}"] = list(root[f"data/{OBJECT_STATE}"].shape)
     return {
         "task": attrs.get("task"),
         "episodes": len(ends),
@@ -181,8 +223,9 @@ def store_summary(root: zarr.Group) -> dict:
         "fps": attrs.get("fps"),
         "success_rate": float(np.mean(root["meta/success"][:])) if len(ends) else 0.0,
         "seeds": [int(seeds.min()), int(seeds.max())] if len(seeds) else [],
-        "shapes": {f"{g}/{k}": list(root[f"{g}/{k}"].shape) for g, specs in _groups(root) for k in specs},
+        "shapes": shapes,
         "canonical_view": has_canonical(root),
+        "object_state_dim": object_state_dim(root),
         "schema_version": attrs.get("schema_version"),
         "generator": attrs.get("generator"),
     }
@@ -202,9 +245,14 @@ class StoreWriter:
         self.root = root
 
     @classmethod
-    def create(cls, path: str | Path, attrs: dict, canonical: tuple[np.ndarray, np.ndarray] | None = None) -> StoreWriter:
+    def create(
+        cls, path: str | Path, attrs: dict, canonical: tuple[np.ndarray, np.ndarray] | None = None,
+        object_state_dim: int | None = None,
+    ) -> StoreWriter:
         """A new, empty store. ``canonical=(extrinsics [4,4], intrinsics [4])``: it also holds
-        canonical-view frames from that one camera (every episode appended must carry them)."""
+        canonical-view frames from that one camera (every episode appended must carry them).
+        ``object_state_dim=K``: it also holds data/object_state [N, K] (every episode appended
+        must carry ``object_state`` [n, K]); None: a store without it."""
         path = Path(path)
         if path.exists():
             raise StoreError(f"{path} already exists (use --resume to continue it, or choose another --out)")
@@ -233,12 +281,27 @@ class StoreWriter:
             attrs["canonical_view"] = True
         else:
             attrs.pop("canonical_view", None)
+        if object_state_dim is not None:
+            k = int(object_state_dim)
+            if k < 1:
+                raise StoreError(f"object_state_dim must be >= 1, got {object_state_dim}")
+            root.create_array(
+                f"data/{OBJECT_STATE}", shape=(0, k), chunks=(1024, k), dtype=OBJECT_STATE_DTYPE, compressors=_compressor()
+            )
+            attrs["object_state_dim"] = k
+        else:
+            attrs.pop("object_state_dim", None)
         root.attrs.update({"schema_version": SCHEMA_VERSION, **attrs})
         return cls(root)
 
     @classmethod
     def resume(cls, path: str | Path, attrs: dict) -> StoreWriter:
-        """Reopen an interrupted store made with the same settings and cut any partial tail."""
+        """Reopen an interrupted store made with the same settings and cut any partial tail.
+
+        The store keeps its own layout for data/object_state: one made before stores carried it
+        goes on without it (:attr:`object_state_dim` is None; the caller drops the episodes'
+        ``object_state``), so a store never mixes episodes with and without it. One that has it
+        must be resumed with the same ``object_state_dim``."""
         path = Path(path)
         if not path.exists():
             raise StoreError(f"{path}: nothing to resume")
@@ -253,6 +316,15 @@ class StoreWriter:
         if bool(old.get("canonical_view", False)) != bool(attrs.get("canonical_view", False)):
             made = "with" if old.get("canonical_view") else "without"
             raise StoreError(f"{path}: was generated {made} --canonical-view; resume with the same arguments")
+        old_k = object_state_dim(root) if has_object_state(root) else None
+        new_k = attrs.get("object_state_dim")
+        if has_object_state(root) and old_k is None:
+            raise StoreError(f"{path}: has the attribute object_state_dim but no data/object_state [N, K]; generate a new store")
+        if old_k is not None and _norm(old_k) != _norm(new_k):
+            raise StoreError(
+                f"{path}: records data/object_state of width {old_k}, this generator writes "
+                f"{'none' if new_k is None else new_k}; generate a new store (another --out)"
+            )
         writer = cls(root)
         writer.truncate(committed_episodes(root))
         return writer
@@ -285,21 +357,44 @@ class StoreWriter:
     def canonical(self) -> bool:
         return has_canonical(self.root)
 
+    @property
+    def object_state_dim(self) -> int | None:
+        """K of the store's data/object_state, or None when it has none."""
+        return object_state_dim(self.root)
+
     def append(self, episode: dict) -> None:
         n = len(episode["state"])
         if self.canonical:
             self._check_canonical(episode, n)
         elif any(k in episode for k in CANONICAL_DATA):
             raise StoreError("this episode has canonical-view frames but the store was created without them")
+        k_obj = self.object_state_dim
+        self._check_object_state(episode, n, k_obj)
         for name in DATA:
             self.root[f"data/{name}"].append(np.asarray(episode[name], dtype=DATA[name].dtype))
         if self.canonical:
             for name, spec in CANONICAL_DATA.items():
                 self.root[f"data/{name}"].append(np.asarray(episode[name], dtype=spec.dtype))
+        if k_obj is not None:
+            self.root[f"data/{OBJECT_STATE}"].append(np.asarray(episode[OBJECT_STATE], dtype=OBJECT_STATE_DTYPE))
         for name in META:
             self.root[f"meta/{name}"].append(np.asarray([episode[name]], dtype=META[name].dtype))
         self.root["meta/episode_ends"].append(np.asarray([self.n_frames + n], dtype=np.int64))
 
+    @staticmethod
+    def _check_object_state(episode: dict, n: int, k: int | None) -> None:
+        # Checked before anything is written: a refused episode leaves the store as it was.
+        if k is None:
+            if OBJECT_STATE in episode:
+                raise StoreError(f"this episode has {OBJECT_STATE} but the store was created without data/{OBJECT_STATE}")
+            return
+        if OBJECT_STATE not in episode:
+            raise StoreError(f"the store records data/{OBJECT_STATE} [N, {k}] but the episode has no {OBJECT_STATE}")
+        v = np.asarray(episode[OBJECT_STATE])
+        if v.shape != (n, k):
+            raise StoreError(f"{OBJECT_STATE} of the episode has shape {v.shape}, expected {(n, k)}")
+        if not np.all(np.isfinite(v)):
+            raise StoreError(f"{OBJECT_STATE} of the episode contains NaN or inf")
 
     def _check_canonical(self, episode: dict, n: int) -> None:
         # Checked before anything is written: a refused episode leaves the store as it was.

@@ -8,6 +8,10 @@ training windows do), asks for a chunk when its queue is empty and executes the 
 the calibration noise — comes from the episode's seed, so an episode's result does not depend
 on which process ran it or what ran before.
 
+A policy trained with ``policy.privileged=true`` (sim-only, rung 0 of the diagnostic ladder) is
+given, as its state, the robot state followed by the env's ``object_state`` (the task objects'
+simulator poses), exactly as the training store's data/state and data/object_state were joined.
+
 :class:`ExpertPolicy` and :class:`RandomPolicy` obey the same contract; the tests put them
 through this same loop (the expert must succeed, a random policy must not).
 """
@@ -20,6 +24,7 @@ import numpy as np
 import torch
 
 from anyview import geometry as geo
+from anyview.errors import BadConfigError
 
 # Streams of an episode's seed used here; the environment uses SeedSequence(seed).spawn(3).
 _SAMPLING_STREAM = 11
@@ -28,7 +33,8 @@ _CALIB_STREAM = 12
 
 def history_batch(history: list[dict], calib: np.ndarray, device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
     """Batch-of-one tensors of an observation history, in the layout policies train on:
-    rgb uint8 [1,n,3,H,W], depth metres [1,n,1,H,W], state [1,n,9] (un-normalised),
+    rgb uint8 [1,n,3,H,W], depth metres [1,n,1,H,W], state [1,n,9] (un-normalised; [1,n,9+K]
+    for a privileged policy, see :func:`privileged_obs`),
     calib [1,7] (what the policy is told), intrinsics [1,4], extrinsics [1,4,4]."""
     last = history[-1]
     out = {"state": torch.from_numpy(np.stack([o["state"] for o in history]).astype(np.float32))[None]}
@@ -40,6 +46,25 @@ def history_batch(history: list[dict], calib: np.ndarray, device: str | torch.de
     out["intrinsics"] = torch.from_numpy(np.asarray(last["intrinsics"], np.float32))[None]
     out["extrinsics"] = torch.from_numpy(np.asarray(last["extrinsics"], np.float32))[None]
     return {k: v.to(device) for k, v in out.items()}
+
+
+def is_privileged(policy) -> bool:
+    """Whether ``policy`` was trained with the simulator's object poses in its state."""
+    return bool(getattr(getattr(policy, "config", None), "privileged", False))
+
+
+def privileged_obs(obs: dict, state_dim: int | None = None) -> dict:
+    """``obs`` with ``state`` = [robot state (9), object_state (K)]: what a privileged policy
+    sees (the layout of its training windows). ``state_dim`` (9 + K) is checked when given."""
+    if "object_state" not in obs:
+        raise BadConfigError("a privileged policy needs the simulator's object_state in the observation (sim only)")
+    state = np.concatenate([np.asarray(obs["state"], np.float32), np.asarray(obs["object_state"], np.float32)])
+    if state_dim is not None and len(state) != state_dim:
+        raise BadConfigError(
+            f"the privileged policy was trained on a state of {state_dim} values, the env gives "
+            f"{len(obs['state'])} + {len(obs['object_state'])} object-state values (another task?)"
+        )
+    return {**obs, "state": state}
 
 
 class ChunkAgent:
@@ -58,6 +83,9 @@ class ChunkAgent:
         self.calib_noise = float(calib_noise)
         self.device = device
         self.plan: np.ndarray | None = None  # the last predicted chunk [horizon, 9], base frame
+        # policy.privileged: the object poses join the state before it goes into the history.
+        self.privileged = is_privileged(policy)
+        self.state_dim = getattr(policy.config, "state_dim", None) if self.privileged else None
 
     def reset(self, seed: int, env=None) -> None:
         ss = np.random.SeedSequence([int(seed), _SAMPLING_STREAM])
@@ -102,12 +130,13 @@ class ChunkAgent:
         return {"calib_estimate_error": {"first": self.estimate_errors[0], "last": self.estimate_errors[-1]}}
 
     def act(self, obs: dict) -> np.ndarray:
+        seen = privileged_obs(obs, self.state_dim) if self.privileged else obs
         if not self.history:
-            self.history.extend([obs] * self.n_obs)
+            self.history.extend([seen] * self.n_obs)
         else:
-            self.history.append(obs)
+            self.history.append(seen)
         if self.estimator is not None:
-            self._update_estimate(obs)
+            self._update_estimate(obs)  # the estimator sees the plain 9-D state
         if not self.queue:
             batch = history_batch(list(self.history), self.told_calib(obs), self.device)
             chunk = self.policy.predict_action(batch, generator=self.generator)[0].detach().cpu().numpy().astype(np.float64)

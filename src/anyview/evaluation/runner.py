@@ -60,7 +60,8 @@ def _describe(cfg: EvalConfig) -> dict:
     pc = ck.get("policy_config") or {}
     return {"policy": pc.get("policy"), "n_obs": pc.get("n_obs", 8), "horizon": pc.get("horizon", 8),
             "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
-            "background_removal": pc.get("background_removal", "none")}  # fmt: skip
+            "background_removal": pc.get("background_removal", "none"),
+            "privileged": bool(pc.get("privileged", False))}  # fmt: skip
 
 
 def _make_agent(cfg: EvalConfig, desc: dict):
@@ -137,7 +138,7 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
             f"pick another --seed (the store used {min(data['seeds'])}-{max(data['seeds'])})"
         )
     view_space = cfg.view_space or data.get("view_space") or "default"
-    spaces = make_task(cfg.task).view_spaces()
+    spaces = make_task(cfg.task).spaces()
     if view_space not in spaces:
         raise UnknownNameError("view space", view_space, spaces, f"for task {cfg.task}")
     return view_space
@@ -231,6 +232,7 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "inference_steps": cfg.inference_steps,
         "calib_source": "estimated" if cfg.estimator else "exact",
         "background_removal": desc.get("background_removal", "none"),  # the checkpoint's setting
+        "privileged": desc.get("privileged", False),  # sim-only object poses in the policy's state
         "estimator": cfg.estimator,
         "image_size": desc["image_size"],
         "seeds": [s.seed for s in specs],

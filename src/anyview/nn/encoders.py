@@ -232,11 +232,14 @@ class ObsEncoder(nn.Module):
     All B*n_images frames go through the CNN in one call: far faster on CPU than a loop over
     frames. ``n_images`` < T feeds only the latest n_images frames to the CNN (the CNN is most of
     the training time on CPU); the state MLP always sees all T states.
+
+    ``rgbd_encoder=None`` (``policy.encoder=none``): no image features at all, a state-only
+    encoder -> [B, T*state]; rgb and depth are neither needed nor read.
     """
 
     def __init__(
         self,
-        rgbd_encoder: RgbdEncoder,
+        rgbd_encoder: RgbdEncoder | None,
         state_mlp: StateMLP,
         n_obs: int,
         n_images: int | None = None,
@@ -248,6 +251,11 @@ class ObsEncoder(nn.Module):
         self.background = background
         self.state_mlp = state_mlp
         self.n_obs = int(n_obs)
+        if rgbd_encoder is None:  # state only
+            self.n_images = 0
+            self.frame_dim = int(state_mlp.out_dim)
+            self.out_dim = self.n_obs * int(state_mlp.out_dim)
+            return
         self.n_images = self.n_obs if n_images is None else int(n_images)
         if not 1 <= self.n_images <= self.n_obs:
             raise ValueError(f"n_images must be in 1..{self.n_obs}, got {self.n_images}")
@@ -255,6 +263,8 @@ class ObsEncoder(nn.Module):
         self.out_dim: int = self.n_images * int(rgbd_encoder.out_dim) + self.n_obs * int(state_mlp.out_dim)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        if self.rgbd_encoder is None:
+            return self._state_only(batch["state"])
         rgb, depth, state = batch["rgb"], batch["depth"], batch["state"]
         b, t = rgb.shape[:2]
         if t != self.n_obs or depth.shape[:2] != (b, t) or state.shape[:2] != (b, t):
@@ -269,6 +279,12 @@ class ObsEncoder(nn.Module):
         img = self.rgbd_encoder(*self.images(batch)).view(b, -1)
         st = self.state_mlp(state.float()).view(b, -1)
         return torch.cat([img, st], dim=-1)
+
+    def _state_only(self, state: torch.Tensor) -> torch.Tensor:
+        b, t = state.shape[:2]
+        if t != self.n_obs:
+            raise ValueError(f"expected {self.n_obs} observation frames, got state {tuple(state.shape)}")
+        return self.state_mlp(state.float()).view(b, t, -1).flatten(1)
 
     def images(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """What the RGB-D encoder gets: see :func:`newest_frames`."""

@@ -148,3 +148,15 @@ class ViewSpace:
                             f"view space {self.name!r}: from {np.round(eye, 3).tolist()} looking at "
                             f"{np.round(target, 3).tolist()} the workspace centre falls outside the image"
                         )
+
+
+def fixed_view(default: ViewSpace) -> ViewSpace:
+    """The one-camera ``fixed`` space of a task (SPEC §5): the centre of its ``default`` space's
+    first box, looking at its target without jitter, the middle of its fovy range. The rung
+    against which free-view success is judged, and the STN baselines' canonical camera."""
+    c = tuple(float(v) for v in default.boxes[0].center)
+    f = float(np.mean(default.fovy))
+    return ViewSpace(
+        name="fixed", boxes=(Box(lo=c, hi=c),), target=tuple(default.target), target_jitter=(0.0, 0.0, 0.0),
+        fovy=(f, f), description=f"one camera: the centre of the default box, its target, fovy {f:g} deg",
+    )  # fmt: skip

@@ -6,9 +6,10 @@
 
 Observations follow SPEC §3: ``rgb`` uint8 [H,W,3], ``depth`` uint16 mm [H,W], ``state``
 float32 [9], and the camera's ``intrinsics`` [4], ``extrinsics`` (T_cam_from_base) [4,4] and
-``calib`` [7]. One seed fixes the whole episode: object placement, initial arm pose and
-camera come from independent streams of it, so a different view space leaves the objects
-where they were.
+``calib`` [7], plus ``object_state`` [K] (privileged, sim-only: the task objects' poses,
+:meth:`anyview.sim.tasks.base.Task.object_state`). One seed fixes the whole episode: object
+placement, initial arm pose and camera come from independent streams of it, so a different
+view space leaves the objects where they were.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ class FreeViewEnv:
         self.height, self.width = (int(s) for s in image_size)
         if not (8 <= self.width <= 2048 and 8 <= self.height <= 2048):
             raise BadConfigError(f"image size must be 8-2048 px, got {self.height}x{self.width}")
-        self.view_spaces = self.task.view_spaces()
+        self.view_spaces = self.task.spaces()
         self.view_space = self._resolve_view_space(view_space)
         self.init_joint_noise = float(init_joint_noise)
         self.images = images  # False: observations without rgb/depth (scripted experts, checks)
@@ -162,6 +163,9 @@ class FreeViewEnv:
             "intrinsics": cam.intrinsics.astype(np.float32),
             "extrinsics": cam.extrinsics.astype(np.float32),
             "calib": cam.calib.astype(np.float32),
+            # Privileged, sim-only: the task objects' poses (Task.object_state). Only policies
+            # trained with policy.privileged=true read it; stores record it as data/object_state.
+            "object_state": self.task.object_state(self.scene),
         }
         if self.images:
             rgb, depth_m = self.renderer.render(self.scene.data, self.scene.camera_id)

@@ -19,6 +19,9 @@ from anyview.policies.base import Policy, PolicyConfig
 from anyview.policies.objectives import DiffusionObjective, FlowObjective, Objective
 
 ENCODERS = {"small_cnn": small_cnn, "resnet18_gn": resnet18_gn}
+# policy.encoder=none: no RGB-D encoder, a state-only DP / FP (rung 0 with policy.privileged).
+NO_ENCODER = "none"
+STATE_ONLY_POLICIES = ("dp", "fp")
 # Which objective each policy name trains with; the calibration variants share DP's / FP's.
 OBJECTIVES = {"dp": "diffusion", "cal_dp": "diffusion", "fp": "flow", "cal_fp": "flow"}
 
@@ -33,8 +36,19 @@ def make_objective(config: PolicyConfig) -> Objective:
 
 
 def make_obs_encoder(config: PolicyConfig) -> ObsEncoder:
+    if config.encoder == NO_ENCODER:
+        if config.policy not in STATE_ONLY_POLICIES:
+            raise BadConfigError(
+                f"encoder {NO_ENCODER} (a state-only policy) is for {' and '.join(STATE_ONLY_POLICIES)}, not {config.policy}"
+            )
+        if config.background_removal != "none":
+            raise BadConfigError(
+                f"encoder {NO_ENCODER} reads no images: background_removal must be none, got {config.background_removal}"
+            )
+        # crop and n_obs_images concern images only: ignored here.
+        return ObsEncoder(None, StateMLP(config.state_dim, config.state_embed_dim, config.state_embed_dim), config.n_obs)
     if config.encoder not in ENCODERS:
-        raise UnknownNameError("encoder", config.encoder, ENCODERS)
+        raise UnknownNameError("encoder", config.encoder, [*ENCODERS, NO_ENCODER])
     if config.crop is not None and config.crop > config.image_size:
         raise BadConfigError(f"crop {config.crop} is larger than image_size {config.image_size}")
     backbone = ENCODERS[config.encoder](4, config.encoder_dim)

@@ -102,7 +102,9 @@ class ArrangeBottle(Task):
                 ),
                 target=target,
                 target_jitter=(0.05, 0.05, 0.03),
-                fovy=(45.0, 50.0),
+                # 45-50 deg scaled by 0.55: the narrowest fovy benchmarks/framing.py measured; the
+                # gripper and objects stay in the image over whole expert episodes (30 of 30 seeds).
+                fovy=(24.75, 27.5),
                 description="in front of the table or to its right (the paper's side), 0.9-1.5 m away",
             ),
             "paper": paper_view(

@@ -8,7 +8,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from anyview.sim.camera import Box, ViewSpace
+from anyview import geometry as geo
+from anyview.sim.camera import Box, ViewSpace, fixed_view
 from anyview.sim.scene import Scene
 
 
@@ -50,6 +51,11 @@ class Task(abc.ABC):
     def view_spaces(self) -> dict[str, ViewSpace]:
         """Named view spaces; must include ``default``."""
 
+    def spaces(self) -> dict[str, ViewSpace]:
+        """Every view space of the task: its own and the one-camera ``fixed`` one."""
+        own = self.view_spaces()
+        return {**own, "fixed": fixed_view(own["default"])}
+
     @abc.abstractmethod
     def build(self, arena) -> list:
         """Create the task's robosuite objects (and add fixtures to ``arena``)."""
@@ -68,6 +74,24 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def key_points(self, scene: Scene) -> dict[str, KeyPoint]:
         """Centres of the task objects, for framing checks and calibration tests."""
+
+    def object_state(self, scene: Scene) -> np.ndarray:
+        """The task objects' poses straight from the simulator: the privileged, sim-only
+        observation of ``policy.privileged`` (rung 0 of the diagnostic ladder; never the default).
+
+        For every key point but ``gripper``, in :meth:`key_points` order: its base-frame position
+        (3), then the base-frame orientation of its first body as a quaternion wxyz with w >= 0
+        (4). float32 [7 * (number of key points - 1)]; the length is fixed per task.
+        """
+        parts = []
+        for name, kp in self.key_points(scene).items():
+            if name == "gripper":
+                continue
+            q = geo.mat_to_quat(scene.body_pose(kp.bodies[0])[:3, :3])
+            if q[0] < 0:
+                q = -q
+            parts.append(np.concatenate([np.asarray(kp.position, np.float64).reshape(3), q]))
+        return np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
 
     @abc.abstractmethod
     def expert(self, scene: Scene, rng: np.random.Generator) -> Expert:

@@ -71,7 +71,11 @@ class ClassifyFruits(Task):
             (Box(lo=(1.5, -1.0, 1.5), hi=(2.2, 1.0, 2.0)),), target, (22.0, 26.0), jitter=(0.04, 0.04, 0.02)
         )
         return {
-            "default": front_view(target, box=Box(lo=(1.25, -0.7, 0.35), hi=(1.7, 0.7, 0.8)), jitter=(0.04, 0.04, 0.02)),
+            # fovy: the narrowest measured by benchmarks/framing.py (45-50 deg scaled by 0.75) that
+            # keeps the gripper and fruits in the image over whole expert episodes (30 of 30 seeds).
+            "default": front_view(
+                target, box=Box(lo=(1.25, -0.7, 0.35), hi=(1.7, 0.7, 0.8)), fovy=(33.75, 37.5), jitter=(0.04, 0.04, 0.02)
+            ),
             "paper": paper,
             **y_ablation_spaces(paper),
         }

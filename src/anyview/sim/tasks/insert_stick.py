@@ -84,7 +84,9 @@ class InsertStick(Task):
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.56, 0.0, -0.03)
         return {
-            "default": front_view(target),
+            # fovy: the narrowest measured by benchmarks/framing.py (45-50 deg scaled by 0.75) that
+            # keeps the gripper, stick and notch in the image over whole expert episodes (30 of 30).
+            "default": front_view(target, fovy=(33.75, 37.5)),
             "paper": paper_view((Box(lo=(0.5, -2.0, 2.0), hi=(2.0, 1.0, 4.0)),), target, (20.0, 24.0)),
         }
 

@@ -78,7 +78,11 @@ class PlanPath(Task):
             (Box(lo=(1.0, -2.0, 1.8), hi=(2.5, 0.5, 3.0)),), target, (22.0, 26.0), jitter=(0.04, 0.04, 0.02)
         )
         return {
-            "default": front_view(target, box=Box(lo=(1.3, -0.8, 0.4), hi=(1.8, 0.8, 0.9)), jitter=(0.04, 0.04, 0.02)),
+            # fovy: the narrowest measured by benchmarks/framing.py (45-50 deg scaled by 0.85) that
+            # keeps the gripper and goal in the image over whole expert episodes (29 of 30 seeds).
+            "default": front_view(
+                target, box=Box(lo=(1.3, -0.8, 0.4), hi=(1.8, 0.8, 0.9)), fovy=(38.25, 42.5), jitter=(0.04, 0.04, 0.02)
+            ),
             "paper": paper,
             **y_ablation_spaces(paper),
         }

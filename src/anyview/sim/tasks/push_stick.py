@@ -125,7 +125,11 @@ class PushStick(Task):
             (Box(lo=(0.5, -2.0, 2.0), hi=(2.0, 1.0, 4.0)),), target, (16.0, 22.0), jitter=(0.04, 0.04, 0.02)
         )
         return {
-            "default": front_view(target, box=Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8)), jitter=(0.04, 0.04, 0.02)),
+            # fovy: the narrowest measured by benchmarks/framing.py (45-50 deg scaled by 0.55) that
+            # keeps the gripper, stick and walls in the image over whole expert episodes (30 of 30).
+            "default": front_view(
+                target, box=Box(lo=(1.2, -0.8, 0.3), hi=(1.7, 0.8, 0.8)), fovy=(24.75, 27.5), jitter=(0.04, 0.04, 0.02)
+            ),
             "paper": paper,
             **y_ablation_spaces(paper),
         }

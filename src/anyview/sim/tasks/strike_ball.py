@@ -73,7 +73,9 @@ class StrikeBall(Task):
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.56, 0.0, -0.03)
         return {
-            "default": front_view(target),
+            # fovy: the narrowest measured by benchmarks/framing.py (45-50 deg scaled by 0.6) that
+            # keeps the gripper, ball and hole in the image over whole expert episodes (30 of 30).
+            "default": front_view(target, fovy=(27.0, 30.0)),
             "paper": paper_view((Box(lo=(1.6, -1.5, 1.5), hi=(2.2, 1.5, 2.0)),), target, (22.0, 26.0)),
         }
 

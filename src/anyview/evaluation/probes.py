@@ -1,0 +1,179 @@
+"""Fast offline probes: does a trained policy use its images? Minutes, not rollouts.
+
+Closed-loop success is the result; these probes screen a recipe before paying for rollouts.
+All run on the validation episodes of the policy's own run (never trained on; in a free-view
+store they are also unseen viewpoints), with fixed sampling noise:
+
+- **swap**: the held-out action-chunk position error with the true images, with the images of
+  *another* episode (same time step, so the same arm pose but another cube and viewpoint),
+  and with the history frozen (the current frame repeated, as at an episode's start). A policy
+  that reads the scene from its images must lose accuracy when they are swapped (ratio >> 1);
+  one that replays the motion in its state history does not (the "copycat" failure).
+- **grasp**: the error of the chunk predicted at the grasp step (the first action that closes
+  the fingers): where a pick succeeds or fails.
+- **linear**: ridge regression from the frozen image features of each episode's first frame to
+  the grasp position (the cube's), 5-fold over episodes; its error against the spread of the
+  target (a probe that cannot beat predicting the mean means the features do not localise).
+- **keypoints**: how far the spatial-softmax keypoints move across episodes' first frames.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from anyview.errors import BadConfigError
+
+
+def run_meta(checkpoint: str | Path) -> dict:
+    """The config.yaml of the run a checkpoint belongs to (stage folders: the parent's)."""
+    run = Path(checkpoint)
+    for cand in (run, run.parent, run.parent.parent, run.parent.parent.parent):
+        if (cand / "config.yaml").exists():
+            return yaml.safe_load((cand / "config.yaml").read_text())
+    raise BadConfigError(f"no config.yaml next to {checkpoint}: not an anyview run")
+
+
+def _batch(ds, idx: list[int]) -> dict[str, torch.Tensor]:
+    items = [ds[j] for j in idx]
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def grasp_steps(ds) -> np.ndarray:
+    """Per episode of ``ds``: the dataset index of its first action that closes the fingers
+    (fingers' commanded opening falls below half of the first action's), or -1."""
+    out = []
+    for s, e in zip(ds.ep_start, ds.ep_end):
+        width = np.abs(ds.action[s:e, 7] - ds.action[s:e, 8])
+        closing = np.nonzero(width < 0.5 * width[0])[0] if width[0] > 1e-4 else []
+        out.append(int(s + closing[0]) if len(closing) else -1)
+    return np.asarray(out)
+
+
+def _pos_err(policy, batch: dict, g: torch.Generator) -> np.ndarray:
+    obs = dict(batch, state=policy.normalizer.unnormalize("state", batch["state"]))
+    pred = policy.predict_action(obs, generator=g).numpy()
+    true = policy.normalizer.unnormalize("action", batch["action"]).numpy()
+    return np.linalg.norm(pred[..., :3] - true[..., :3], axis=-1)  # [B, horizon] metres
+
+
+def swap_probe(policy, ds, seed: int = 0, batch: int = 64) -> dict:
+    """Chunk position error (mm) with true / swapped / frozen-history observations."""
+    n_ep = len(ds.ep_start)
+    if n_ep < 2:
+        raise BadConfigError("the swap probe needs at least 2 validation episodes")
+    idx = np.arange(len(ds))
+    # The frame at the same time step of the next episode (clipped to its length).
+    e = ds.frame_episode[idx]
+    t = idx - ds.ep_start[e]
+    other = (e + 1) % n_ep
+    swap_idx = np.minimum(ds.ep_start[other] + t, ds.ep_end[other] - 1)
+    errs = {"true": [], "swapped": [], "frozen": []}
+    gs = {k: torch.Generator().manual_seed(seed) for k in errs}  # the same noise for each variant
+    for i in range(0, len(ds), batch):
+        sl = list(range(i, min(len(ds), i + batch)))
+        b = _batch(ds, sl)
+        errs["true"].append(_pos_err(policy, b, gs["true"]))
+        sw = _batch(ds, [int(swap_idx[j]) for j in sl])
+        bs = dict(b, rgb=sw["rgb"], depth=sw["depth"])
+        errs["swapped"].append(_pos_err(policy, bs, gs["swapped"]))
+        bf = {k: (v[:, -1:].expand_as(v).contiguous() if k in ("rgb", "depth", "state") else v) for k, v in b.items()}
+        errs["frozen"].append(_pos_err(policy, bf, gs["frozen"]))
+    out = {}
+    for k, v in errs.items():
+        d = np.concatenate(v).mean(1) * 1000
+        out[f"{k}_median_mm"], out[f"{k}_mean_mm"] = float(np.median(d)), float(d.mean())
+    out["swap_ratio_median"] = out["swapped_median_mm"] / max(out["true_median_mm"], 1e-9)
+    out["windows"] = len(ds)
+    return out
+
+
+def grasp_probe(policy, ds, seed: int = 0) -> dict:
+    """Error of the chunk predicted at each episode's grasp step (mm): first action and mean."""
+    gi = [int(i) for i in grasp_steps(ds) if i >= 0]
+    if not gi:
+        return {"grasp_windows": 0}
+    d = _pos_err(policy, _batch(ds, gi), torch.Generator().manual_seed(seed)) * 1000
+    return {"grasp_windows": len(gi), "grasp_first_median_mm": float(np.median(d[:, 0])), "grasp_first_mean_mm": float(d[:, 0].mean()),
+            "grasp_chunk_mean_mm": float(d.mean())}  # fmt: skip
+
+
+@torch.no_grad()
+def first_frame_features(policy, ds) -> tuple[np.ndarray, np.ndarray | None]:
+    """Image features [E, D] of every episode's first frame, and spatial-softmax keypoints [E, 2K]
+    when the encoder has them (None otherwise)."""
+    enc = policy.obs_encoder
+    if getattr(enc, "rgbd_encoder", None) is None:
+        raise BadConfigError("this policy has no image encoder to probe")
+    b = _batch(ds, [int(s) for s in ds.ep_start])
+    from anyview.nn.encoders import newest_frames
+
+    rgb, depth = newest_frames(b, 1, enc.background)
+    r = enc.rgbd_encoder
+    x = r.preprocess(rgb, depth)
+    bb = r.backbone
+    kps = None
+    if hasattr(bb, "pool") and hasattr(bb, "features"):
+        if getattr(bb, "channels_last", False):
+            x = x.contiguous(memory_format=torch.channels_last)
+        kp = bb.pool(bb.features(x))
+        kps, feats = kp.numpy(), bb.proj(kp).numpy()
+    else:
+        feats = bb(x).numpy()
+    return feats, kps
+
+
+def linear_probe(feats: np.ndarray, target: np.ndarray, folds: int = 5, ridge: float = 1e-2) -> dict:
+    """5-fold ridge regression ``feats -> target``; errors in the target's units (metres -> mm)."""
+    n = len(feats)
+    if n < folds * 2:
+        raise BadConfigError(f"the linear probe needs at least {folds * 2} episodes, got {n}")
+    order = np.random.default_rng(0).permutation(n)
+    pred = np.zeros_like(target)
+    for k in range(folds):
+        test = order[k::folds]
+        train = np.setdiff1d(order, test)
+        mu, sd = feats[train].mean(0), feats[train].std(0) + 1e-6
+        X = np.hstack([(feats[train] - mu) / sd, np.ones((len(train), 1))])
+        ym = target[train].mean(0)
+        w = np.linalg.solve(X.T @ X + ridge * len(train) * np.eye(X.shape[1]), X.T @ (target[train] - ym))
+        Xt = np.hstack([(feats[test] - mu) / sd, np.ones((len(test), 1))])
+        pred[test] = Xt @ w + ym
+    err = np.linalg.norm(pred - target, axis=-1) * 1000
+    base = np.linalg.norm(target - target.mean(0), axis=-1) * 1000
+    return {"linear_probe_mean_mm": float(err.mean()), "linear_probe_median_mm": float(np.median(err)),
+            "predict_mean_mm": float(base.mean()), "linear_probe_r2": float(1 - (err**2).sum() / max((base**2).sum(), 1e-12)),
+            "episodes": n}  # fmt: skip
+
+
+def probe(checkpoint: str | Path, seed: int = 0, dataset: str | Path | None = None) -> dict:
+    """Every probe on the validation episodes of ``checkpoint``'s run (the linear probe on all
+    episodes of the store, 5-fold, since it trains its own regressor)."""
+    from anyview.data.dataset import FreeViewDataset
+    from anyview.train import load_policy
+
+    meta = run_meta(checkpoint)
+    val = meta.get("val_episodes") or []
+    if len(val) < 2:
+        raise BadConfigError(f"{checkpoint}: the run has fewer than 2 validation episodes")
+    policy = load_policy(checkpoint)
+    pc = policy.config
+    store = dataset or meta["dataset"]
+    kw = {"privileged": True} if getattr(pc, "privileged", False) else {}
+    ds = FreeViewDataset(store, episodes=val, n_obs=pc.n_obs, horizon=pc.horizon, normalizer=policy.normalizer, **kw)
+    out = {"checkpoint": str(checkpoint), "policy": pc.policy, "dataset": str(store), "val_episodes": len(val), "seed": seed}
+    out.update(swap_probe(policy, ds, seed))
+    out.update(grasp_probe(policy, ds, seed))
+    if getattr(policy.obs_encoder, "rgbd_encoder", None) is not None:
+        full = FreeViewDataset(store, n_obs=pc.n_obs, horizon=pc.horizon, normalizer=policy.normalizer, **kw)
+        gi = grasp_steps(full)
+        keep = gi >= 0
+        feats, kps = first_frame_features(policy, full)
+        target = full.action[gi[keep], :3]
+        out.update(linear_probe(feats[keep], target))
+        if kps is not None:
+            out["keypoint_std"] = float(kps.std(0).mean())  # in the [-1, 1] image frame
+    return out

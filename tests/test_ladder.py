@@ -1,0 +1,129 @@
+"""The diagnostic ladder's pieces: the one-camera ``fixed`` view space, one-line errors for
+mistyped overrides, and the offline probes that screen a recipe without rollouts."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from anyview.errors import BadConfigError
+from anyview.sim.tasks import make_task, task_names
+
+
+@pytest.mark.parametrize("name", task_names())
+def test_fixed_view_space_is_one_camera_at_the_default_box_centre(name):
+    spaces = make_task(name).spaces()
+    fixed, default = spaces["fixed"], spaces["default"]
+    cams = [fixed.sample(np.random.default_rng(s), 64, 64) for s in range(5)]
+    for c in cams:
+        np.testing.assert_array_equal(c.position, default.boxes[0].center)
+        np.testing.assert_array_equal(c.target, np.asarray(default.target))
+        assert c.fovy == pytest.approx(np.mean(default.fovy))
+        np.testing.assert_array_equal(c.extrinsics, cams[0].extrinsics)
+    fixed.validate(make_task(name).workspace)
+
+
+def test_fixed_view_is_the_stn_canonical_camera():
+    from anyview.data.generate import canonical_camera
+    from anyview.sim.env import FreeViewEnv
+
+    env = FreeViewEnv("lift_cube", image_size=32, view_space="fixed", images=False)
+    try:
+        obs, _ = env.reset(3)
+        np.testing.assert_allclose(obs["extrinsics"], canonical_camera(env).extrinsics, atol=1e-6)
+        obs2, _ = env.reset(4)  # another seed: the same camera
+        np.testing.assert_array_equal(obs["extrinsics"], obs2["extrinsics"])
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [("lr=abc", "lr"), ("epochs=2.5", "epochs"), ("ema=3", "ema"), ("policy.crop=big", "policy.crop"),
+     ("policy.down_dims=5", "policy.down_dims"), ("policy.n_obs=two", "policy.n_obs")],
+)  # fmt: skip
+def test_mistyped_override_names_key_and_type(override, key):
+    from anyview.train import TrainConfig, apply_overrides, load_preset
+
+    with pytest.raises(BadConfigError, match=f"config key {key} expects"):
+        TrainConfig.from_dict(apply_overrides(load_preset("cpu"), [override]))
+
+
+def test_float_overrides_without_a_dot_are_floats():
+    from anyview.train import TrainConfig, apply_overrides, load_preset
+
+    cfg = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["lr=1e-4", "policy.crop=56"]))
+    assert cfg.lr == 1e-4 and cfg.policy.crop == 56
+
+
+def test_cli_mistyped_override_is_one_line(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "anyview", "train", "--policy", "dp", "--dataset", str(tmp_path / "none.zarr"),
+         "--out", str(tmp_path / "run"), "lr=abc"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode != 0
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "lr expects float" in err[0], r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_linear_probe_finds_a_linear_target_and_not_noise():
+    from anyview.evaluation.probes import linear_probe
+
+    rng = np.random.default_rng(0)
+    feats = rng.normal(size=(200, 16))
+    target = feats[:, :3] @ rng.normal(size=(3, 3)) * 0.05
+    good = linear_probe(feats, target)
+    bad = linear_probe(rng.normal(size=(200, 16)), target)
+    assert good["linear_probe_mean_mm"] < 0.1 * good["predict_mean_mm"] and good["linear_probe_r2"] > 0.95
+    assert bad["linear_probe_mean_mm"] > 0.9 * bad["predict_mean_mm"]
+
+
+def test_grasp_steps_find_the_first_closing_action():
+    from types import SimpleNamespace
+
+    from anyview.evaluation.probes import grasp_steps
+
+    a = np.zeros((10, 9), np.float32)
+    a[:, 7], a[:, 8] = 0.04, -0.04
+    a[6:, 7:9] = 0.0  # fingers close from step 6 of episode 0; episode 1 never closes
+    ds = SimpleNamespace(action=a, ep_start=np.array([0, 8]), ep_end=np.array([8, 10]))
+    a[8:, 7], a[8:, 8] = 0.04, -0.04
+    assert grasp_steps(ds).tolist() == [6, -1]
+
+
+def test_swap_probe_sees_a_policy_that_reads_its_images():
+    """A toy policy whose chunk is the mean image brightness: swapping images changes its error,
+    freezing the history does not (it has no state input)."""
+    from types import SimpleNamespace
+
+    from anyview.evaluation.probes import swap_probe
+
+    class Ds:
+        def __init__(self):
+            self.ep_start, self.ep_end = np.array([0, 5]), np.array([5, 10])
+            self.frame_episode = np.repeat([0, 1], 5)
+
+        def __len__(self):
+            return 10
+
+        def __getitem__(self, t):
+            e = int(self.frame_episode[t])
+            level = 0.1 * (e + 1)
+            return {"rgb": torch.full((2, 3, 4, 4), 100 * (e + 1), dtype=torch.uint8), "depth": torch.zeros(2, 1, 4, 4),
+                    "state": torch.zeros(2, 9), "action": torch.full((4, 9), level), "calib": torch.zeros(7)}  # fmt: skip
+
+    ident = SimpleNamespace(normalize=lambda k, x: x, unnormalize=lambda k, x: x)
+
+    class ImagePolicy:
+        normalizer = ident
+
+        def predict_action(self, obs, generator=None):
+            lvl = obs["rgb"][:, -1].float().mean((1, 2, 3)) / 1000.0
+            return lvl[:, None, None].expand(-1, 4, 9)
+
+    r = swap_probe(ImagePolicy(), Ds())
+    assert r["true_median_mm"] < 1e-3 and r["swapped_median_mm"] > 100 and r["frozen_median_mm"] < 1e-3
