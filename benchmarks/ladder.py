@@ -68,7 +68,7 @@ def store(out: Path, task: str, space: str, episodes: int, image_size: int, log:
         from anyview.data.store import StoreError, open_store
 
         try:
-            n = len(open_store(s, check_values=False)["meta/seed"])
+            n = open_store(s, check_values=False)["meta/seed"].shape[0]
         except StoreError:
             n = -1
         if n == episodes:
@@ -88,8 +88,7 @@ def train(run: Path, policy: str, data: Path, steps: int, overrides: list[str], 
     args += ["--max-steps", str(stage2_steps if policy == "cal_dp" else steps)]
     if init is not None:
         args += ["--init", str(init)]
-    anyview(*args, *overrides, log=log)
-    _add_time(run, "train_s", 0.0)
+    _add_time(run, "train_s", anyview(*args, *overrides, log=log))
 
 
 def evaluate(run: Path, task: str, name: str, episodes: int, log: Path, extra: list[str] = ()) -> dict:

@@ -173,9 +173,10 @@ def test_clutter_is_pick_cube_with_a_seeded_background(clutter_env):
         np.testing.assert_array_equal(a0["state"], b["state"])
         np.testing.assert_allclose(env.task.cube_pos(env.scene), plain.task.cube_pos(plain.scene))
         assert env.task.colour == plain.task.colour
-        assert (a0["rgb"] != b["rgb"]).any(axis=-1).mean() > 0.2
+        # The framed default view shows mostly the table: the clutter covers ~11% of the picture.
+        assert (a0["rgb"] != b["rgb"]).any(axis=-1).mean() > 0.05
         c, _ = env.reset(7)
-        assert (c["rgb"] != a0["rgb"]).any(axis=-1).mean() > 0.2  # another seed, another room
+        assert (c["rgb"] != a0["rgb"]).any(axis=-1).mean() > 0.05  # another seed, another room
         # Every distractor lies outside the workspace box grown by the mask's margin.
         ws = env.task.workspace
         for d in env.task.distractors:
@@ -258,5 +259,6 @@ def test_training_sample_and_evaluation_agent_see_the_same_masked_frame(tmp_path
     assert torch.equal(train_rgb[-1], eval_rgb[-1]) and torch.equal(train_depth[-1], eval_depth[-1])
     removed = train_depth[-1, 0] == 0
     raw = torch.from_numpy(ds.rgb[0].transpose(2, 0, 1))
-    assert 0.3 < removed.float().mean() < 0.95, "the mask should remove the background, not everything"
+    # The framed default view is mostly table and workspace: about a quarter of it is background.
+    assert 0.1 < removed.float().mean() < 0.95, "the mask should remove the background, not everything"
     assert (train_rgb[-1][:, removed] == 0).all() and torch.equal(train_rgb[-1][:, ~removed], raw[:, ~removed])

@@ -127,3 +127,48 @@ def test_swap_probe_sees_a_policy_that_reads_its_images():
 
     r = swap_probe(ImagePolicy(), Ds())
     assert r["true_median_mm"] < 1e-3 and r["swapped_median_mm"] > 100 and r["frozen_median_mm"] < 1e-3
+
+
+@pytest.fixture(scope="module")
+def small_store(tmp_path_factory):
+    from anyview.data.generate import generate
+
+    path = tmp_path_factory.mktemp("aux") / "s.zarr"
+    generate("pick_cube", 3, path, image_size=32, workers=1, progress=False)
+    return path
+
+
+def test_object_target_is_the_cube_in_the_camera_frame(small_store):
+    from anyview import geometry as geo
+    from anyview.data.dataset import FreeViewDataset
+    from anyview.data.store import open_store
+
+    ds = FreeViewDataset(small_store, n_obs=2, horizon=4, object_target=True)
+    root = open_store(small_store)
+    cube = root["data/object_state"][0, :3]
+    ext = root["meta/extrinsics"][0]
+    item = ds[0]
+    np.testing.assert_allclose(item["object_cam"].numpy() / 10.0, ext[:3, :3] @ cube + ext[:3, 3], atol=1e-5)
+    # It is where the image shows the cube: it projects through the intrinsics onto the cube's pixel.
+    uv, z = geo.project_base_points(cube[None].astype(np.float64), ext, root["meta/intrinsics"][0])
+    assert z[0] == pytest.approx(item["object_cam"][2].item() / 10.0, abs=1e-4)
+
+
+def test_aux_object_head_trains_and_off_means_no_head(small_store):
+    from policy_helpers import fit_one_batch
+
+    from anyview.data.dataset import FreeViewDataset
+    from anyview.policies import make_policy
+    from anyview.policies.base import PolicyConfig
+
+    cfg = PolicyConfig(n_obs=2, n_obs_images=2, horizon=4, image_size=32, down_dims=(16, 32), encoder_dim=32,
+                       state_embed_dim=16, diffusion_step_embed_dim=16, aux_object_weight=1.0)  # fmt: skip
+    ds = FreeViewDataset(small_store, n_obs=2, horizon=4, object_target=True)
+    batch = {k: torch.stack([ds[i][k] for i in range(16)]) for k in ds[0]}
+    torch.manual_seed(0)
+    policy = make_policy(cfg, ds.normalizer)
+    assert policy.aux_head is not None
+    losses = fit_one_batch(policy, batch, steps=30, lr=3e-3)
+    assert losses[-1] < 0.5 * losses[0]
+    plain = make_policy(PolicyConfig(**{**cfg.to_dict(), "aux_object_weight": 0.0, "down_dims": (16, 32)}), ds.normalizer)
+    assert plain.aux_head is None and not any(k.startswith("aux_head") for k in plain.state_dict())

@@ -272,12 +272,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser(
         "train",
-        help="train a policy (dp, cal_dp, fp, cal_fp, bct, act, dp3) on a dataset",
+        help="train a policy (dp, cal_dp, fp, cal_fp, pm_dp, bct, act, dp3) on a dataset",
         description="Train a policy on a free-view store into a run folder (checkpoints, metrics, loss curve). "
         "cal_dp / cal_fp train in two stages (the plain policy, then the calibration network) unless --init "
         "gives a trained stage 1. Rerunning the same command resumes from the last checkpoint.",
     )
-    s.add_argument("--policy", required=True, help="dp | cal_dp | fp | cal_fp | bct | act | dp3 | stn_dp | stn_bct (stn_*: a store made with --canonical-view) | "
+    s.add_argument("--policy", required=True, help="dp | cal_dp | fp | cal_fp | pm_dp (DP on calibrated point maps) | bct | act | dp3 | "
+                   "stn_dp | stn_bct (stn_*: a store made with --canonical-view) | "
                    "calib_est (the calibration estimator for `anyview eval --estimator`)")  # fmt: skip
     s.add_argument("--dataset", required=True, help="a .zarr store from `anyview generate`")
     s.add_argument("--out", required=True, help="run folder (created; resumed if it holds checkpoints)")

@@ -8,12 +8,21 @@ Conventions (SPEC §3):
   ``u = fx * x / z + cx``, ``v = fy * y / z + cy``, pixel (0, 0) at the top-left.
 
 Every function accepts leading batch dimensions where that makes sense.
+
+Everything here is numpy, except the batched torch back-projection :func:`depth_to_base_points`
+that the networks and the background removal share (torch is imported by it only, so the
+simulator's processes, which use the rest, never load torch through this module).
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+if TYPE_CHECKING:
+    from torch import Tensor
 
 Array = NDArray[np.float64]
 
@@ -252,6 +261,35 @@ def depth_to_points(
     if t_cam_from_base is not None:
         pts = transform_points(pose_inv(t_cam_from_base), pts)
     return pts, d.reshape(-1) > 0
+
+
+def depth_to_base_points(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor, Tensor]:
+    """Torch, batched: base-frame points [N, H*W, 3] and validity [N, H*W] of z-depth images
+    [N, H, W] (metres, 0 or non-finite = invalid), intrinsics [N, 4] and calibration vectors
+    [N, 7] (``T_cam_from_base``; float32 throughout). Invalid pixels keep their slot with z = 0,
+    so their point is the camera centre; row-major pixel order, as :func:`depth_to_points`.
+
+    The one back-projection of the policies (DP3's cloud, the point-map policy's XYZ map) and of
+    the background removal's workspace mask."""
+    import torch
+
+    from anyview.nn.pose import calib_to_pose  # torch pose maths; it imports this module
+
+    n, h, w = depth.shape
+    dev = depth.device
+    z = depth.float()
+    valid = torch.isfinite(z) & (z > 0)
+    z = torch.where(valid, z, torch.zeros_like(z))
+    fx, fy, cx, cy = (intrinsics.float()[:, i, None, None] for i in range(4))
+    v, u = torch.meshgrid(
+        torch.arange(h, device=dev, dtype=z.dtype), torch.arange(w, device=dev, dtype=z.dtype), indexing="ij"
+    )
+    cam = torch.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], dim=-1).view(n, h * w, 3)
+    t = calib_to_pose(calib.float())
+    rot, trans = t[:, :3, :3], t[:, :3, 3]
+    # p_B = R^T (p_C - t): the inverse of T_cam_from_base, without inverting a 4x4.
+    base = (cam - trans[:, None]) @ rot
+    return base, valid.view(n, h * w)
 
 
 # ---------------------------------------------------------------- depth encoding

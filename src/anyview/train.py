@@ -424,7 +424,8 @@ def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, ca
     train_eps, val_eps = split_episodes(n, cfg.val_fraction, cfg.seed)
     p = cfg.policy
     ds = FreeViewDataset(
-        dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical, privileged=p.privileged
+        dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical, privileged=p.privileged,
+        object_target=p.aux_object_weight > 0,
     )
     if ds.rgb.shape[1] != p.image_size:
         raise BadConfigError(f"{dataset} has {ds.rgb.shape[1]} px images; the policy expects image_size={p.image_size}")
@@ -470,6 +471,31 @@ def _with_background_box(cfg: TrainConfig, policy_name: str, task: str | None) -
     return cfg
 
 
+def _with_point_map_box(cfg: TrainConfig, policy_name: str, task: str | None) -> TrainConfig:
+    """pm_dp: ``cfg`` with the box that scales its point maps (policy.extra.pm_box_lo/hi) set to
+    the store's task workspace where it is unset, so the checkpoint alone carries it."""
+    if policy_name != "pm_dp":
+        return cfg
+    from dataclasses import replace
+
+    p = cfg.policy
+    extra = dict(p.extra or {})
+    if extra.get("pm_box_lo") is None or extra.get("pm_box_hi") is None:
+        from anyview.sim.tasks import TASKS
+
+        if task not in TASKS:
+            raise BadConfigError(
+                f"pm_dp: the store's task {task!r} has no registered workspace; set "
+                "policy.extra.pm_box_lo=[x,y,z] and policy.extra.pm_box_hi=[x,y,z] (robot base frame, metres)"
+            )
+        ws = TASKS[task].workspace
+        for key, v in (("pm_box_lo", ws.lo), ("pm_box_hi", ws.hi)):
+            if extra.get(key) is None:
+                extra[key] = [float(x) for x in v]
+        cfg = replace(cfg, policy=replace(p, extra=extra))
+    return cfg
+
+
 def train(
     policy_name: str,
     dataset: str | Path,
@@ -502,6 +528,8 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
         raise BadConfigError(f"policy.privileged (the simulator's object poses in the state) is for {allowed}, not {policy_name}")
     if cfg.policy.encoder == "none" and policy_name not in PRIVILEGED_POLICIES:
         raise BadConfigError(f"policy.encoder=none (a state-only policy) is for {allowed}, not {policy_name}")
+    if cfg.policy.aux_object_weight < 0 or (cfg.policy.aux_object_weight > 0 and policy_name not in ("dp", "cal_dp", "fp", "cal_fp")):
+        raise BadConfigError(f"policy.aux_object_weight must be >= 0 and is for dp, cal_dp, fp and cal_fp, not {policy_name}")
     world, main = D.world_size(), D.is_main()
     local_batch_size(cfg.batch_size, world)
     # The ranks share the machine's cores: N processes of ``threads`` threads each would
@@ -529,6 +557,7 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
         cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
     normalizer: Normalizer = ds.normalizer
     cfg = _with_background_box(cfg, policy_name, ds.task)
+    cfg = _with_point_map_box(cfg, policy_name, ds.task)
     meta = {"dataset": str(dataset), "task": ds.task, "train_episodes": train_eps, "val_episodes": val_eps}
     data_meta = _data_meta(dataset)
     if main:

@@ -4,7 +4,7 @@ Two filters, both batched torch functions of the frames the policies see (rgb ui
 depth metres [N,1,H,W], intrinsics [N,4], calib [N,7]; SPEC §3):
 
 - :func:`workspace_mask` back-projects every pixel with the intrinsics and the calibration into
-  the robot base frame (DP3's :func:`~anyview.policies.dp3.modeling.depth_to_base_points`) and
+  the robot base frame (:func:`anyview.geometry.depth_to_base_points`, as DP3 and pm_dp do) and
   keeps the pixels whose point lies in the workspace box. Pixels without a depth reading cannot
   be placed, so they are removed.
 - :func:`colour_mask` marks the pixels whose colour lies *inside* an RGB range; the filter
@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from anyview.errors import BadConfigError
+from anyview.geometry import depth_to_base_points
 
 MODES = ("none", "workspace", "workspace+colour")
 # Policies whose input is not (only) the free-view frames this module sees: DP3 crops its cloud
@@ -39,9 +40,6 @@ def workspace_mask(
 ) -> Tensor:
     """bool [N,1,H,W]: True where the pixel's back-projected point lies in the box ``lo <= p <= hi``
     (robot base frame, metres) and its depth is valid (finite, > 0)."""
-    # Imported here: the policies import this module, and dp3's module imports the policies' base.
-    from anyview.policies.dp3.modeling import depth_to_base_points
-
     if depth.dim() != 4 or depth.shape[1] != 1:
         raise ValueError(f"depth must be [N,1,H,W], got {tuple(depth.shape)}")
     n, _, h, w = depth.shape

@@ -96,6 +96,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
         task: str | None = None,
         canonical: bool = False,
         privileged: bool = False,
+        object_target: bool = False,
     ):
         root = open_store(path)
         if task is not None and root.attrs.get("task") != task:
@@ -105,9 +106,10 @@ class FreeViewDataset(torch.utils.data.Dataset):
                 f"{path} has no canonical-view frames (the STN policies need them): "
                 "generate the store with `anyview generate ... --canonical-view`"
             )
-        if privileged and not has_object_state(root):
+        if (privileged or object_target) and not has_object_state(root):
             raise BadConfigError(
-                f"{path} has no data/object_state (policy.privileged needs the simulator's object poses): "
+                f"{path} has no data/object_state (policy.privileged and policy.aux_object_weight need the "
+                "simulator's object poses): "
                 "regenerate the store with this anyview version (`anyview generate ...`)"
             )
         self.canonical = bool(canonical)
@@ -137,6 +139,13 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.ep_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         self.ep_end = self.ep_start + lengths
         self.frame_episode = np.repeat(np.arange(len(episodes)), lengths)
+        self.object_cam = None
+        if object_target:
+            # The first task object's position in each frame's camera frame, in decimetres (a 1 cm
+            # error costs 0.01, the scale of the diffusion loss): what the image itself shows.
+            ext = np.asarray(root["meta/extrinsics"][:], np.float64)[episodes][self.frame_episode]  # [N,4,4]
+            p = np.asarray(root["data/object_state"][:][sel], np.float64)[:, :3]
+            self.object_cam = (10.0 * (np.einsum("nij,nj->ni", ext[:, :3, :3], p) + ext[:, :3, 3])).astype(np.float32)
         self.normalizer = normalizer or Normalizer.fit({"state": self.state, "action": self.action})
         self.state_n = self.normalizer.normalize("state", self.state)
         self.action_n = self.normalizer.normalize("action", self.action)
@@ -161,6 +170,8 @@ class FreeViewDataset(torch.utils.data.Dataset):
             "calib": torch.from_numpy(self.calib[e]),
             "intrinsics": torch.from_numpy(self.intrinsics[e]),
         }
+        if self.object_cam is not None:  # the newest frame's (auxiliary target, sim only)
+            item["object_cam"] = torch.from_numpy(self.object_cam[obs[-1]])
         if self.canonical:
             item["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 3, 1, 2)))
             item["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, None] / 1000.0)

@@ -53,10 +53,15 @@ def grasp_steps(ds) -> np.ndarray:
     return np.asarray(out)
 
 
-def _pos_err(policy, batch: dict, g: torch.Generator) -> np.ndarray:
+def _predict(policy, batch: dict, g: torch.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted and expert chunks [B, horizon, 9], un-normalised."""
     obs = dict(batch, state=policy.normalizer.unnormalize("state", batch["state"]))
     pred = policy.predict_action(obs, generator=g).numpy()
-    true = policy.normalizer.unnormalize("action", batch["action"]).numpy()
+    return pred, policy.normalizer.unnormalize("action", batch["action"]).numpy()
+
+
+def _pos_err(policy, batch: dict, g: torch.Generator) -> np.ndarray:
+    pred, true = _predict(policy, batch, g)
     return np.linalg.norm(pred[..., :3] - true[..., :3], axis=-1)  # [B, horizon] metres
 
 
@@ -96,9 +101,15 @@ def grasp_probe(policy, ds, seed: int = 0) -> dict:
     gi = [int(i) for i in grasp_steps(ds) if i >= 0]
     if not gi:
         return {"grasp_windows": 0}
-    d = _pos_err(policy, _batch(ds, gi), torch.Generator().manual_seed(seed)) * 1000
+    pred, true = _predict(policy, _batch(ds, gi), torch.Generator().manual_seed(seed))
+    d = np.linalg.norm(pred[..., :3] - true[..., :3], axis=-1) * 1000
+    qp = pred[:, 0, 3:7] / np.linalg.norm(pred[:, 0, 3:7], axis=-1, keepdims=True)
+    rot = np.degrees(2 * np.arccos(np.abs((qp * true[:, 0, 3:7]).sum(-1)).clip(0, 1)))
+    # Fingers: the commanded opening (left - right) over the chunk, predicted against the expert's.
+    grip = np.abs((pred[..., 7] - pred[..., 8]) - (true[..., 7] - true[..., 8])).mean(1) * 1000
     return {"grasp_windows": len(gi), "grasp_first_median_mm": float(np.median(d[:, 0])), "grasp_first_mean_mm": float(d[:, 0].mean()),
-            "grasp_chunk_mean_mm": float(d.mean())}  # fmt: skip
+            "grasp_chunk_mean_mm": float(d.mean()), "grasp_rot_median_deg": float(np.median(rot)),
+            "grasp_rot_mean_deg": float(rot.mean()), "grasp_opening_err_mm": float(grip.mean())}  # fmt: skip
 
 
 @torch.no_grad()

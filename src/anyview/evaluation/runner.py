@@ -102,7 +102,7 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
             raise BadConfigError(f"--sampler / --inference-steps apply to trained policies, not {cfg.checkpoint}")
         flow = desc["policy"] in ("fp", "cal_fp")
         valid = ("euler",) if flow else ("ddim", "ddpm")
-        if desc["policy"] not in ("dp", "cal_dp", "fp", "cal_fp", "dp3", "stn_dp"):
+        if desc["policy"] not in ("dp", "cal_dp", "fp", "cal_fp", "pm_dp", "dp3", "stn_dp"):
             raise BadConfigError(f"--sampler / --inference-steps apply to diffusion and flow policies, not {desc['policy']}")
         if cfg.sampler is not None and cfg.sampler not in valid:
             raise BadConfigError(f"--sampler {cfg.sampler} does not fit a {desc['policy']} policy; valid: {', '.join(valid)}")

@@ -48,6 +48,20 @@ class CropAugment(nn.Module):
         left = torch.randint(0, w - cw + 1, (n,))
         return self._gather(rgb, top, left), self._gather(depth, top, left)
 
+    def crop_channels(self, x: torch.Tensor) -> torch.Tensor:
+        """One window per image for every channel of ``x`` [N,C,H,W] (e.g. RGB, a per-pixel XYZ
+        map and its validity stacked): the windows of :meth:`forward`, drawn the same way."""
+        n, _, h, w = x.shape
+        ch, cw = self.crop_h, self.crop_w
+        if ch > h or cw > w:
+            raise ValueError(f"crop {ch}x{cw} is larger than the image {h}x{w}")
+        if not self.training:
+            top, left = (h - ch) // 2, (w - cw) // 2
+            return x[..., top : top + ch, left : left + cw]
+        top = torch.randint(0, h - ch + 1, (n,))
+        left = torch.randint(0, w - cw + 1, (n,))
+        return self._gather(x, top, left)
+
     def _gather(self, x: torch.Tensor, top: torch.Tensor, left: torch.Tensor) -> torch.Tensor:
         dev = x.device
         rows = (top.to(dev)[:, None] + torch.arange(self.crop_h, device=dev))[:, :, None]  # [N,ch,1]
@@ -274,9 +288,11 @@ class ObsEncoder(nn.Module):
             )
         if self.n_images == t:
             img = self.rgbd_encoder(*self.images(batch)).view(b, t, -1)
+            self.newest_image_features = img[:, -1]  # for an auxiliary head (see DiffusionPolicy)
             st = self.state_mlp(state.float()).view(b, t, -1)
             return torch.cat([img, st], dim=-1).flatten(1)  # per-frame [image, state], as before
         img = self.rgbd_encoder(*self.images(batch)).view(b, -1)
+        self.newest_image_features = img[:, -self.rgbd_encoder.out_dim :]
         st = self.state_mlp(state.float()).view(b, -1)
         return torch.cat([img, st], dim=-1)
 

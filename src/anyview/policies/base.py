@@ -99,6 +99,11 @@ class PolicyConfig:
     # workspace+colour: pixels whose RGB (0-255) lies inside [lo, hi] on every channel are removed.
     bg_colour_lo: list[int] | None = None
     bg_colour_hi: list[int] | None = None
+    # Sim-only auxiliary loss (0 = off): a linear head on the newest image's features predicts the
+    # first task object's position in the camera frame (from data/object_state and the frame's
+    # extrinsics), its MSE weighted by this beside the action loss. It asks the image encoder to
+    # localise the object, which the action loss alone may leave to the state history.
+    aux_object_weight: float = 0.0
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:

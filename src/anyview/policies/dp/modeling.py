@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from anyview.data.background import BackgroundRemoval
 from anyview.data.dataset import Normalizer
@@ -22,8 +23,9 @@ ENCODERS = {"small_cnn": small_cnn, "resnet18_gn": resnet18_gn}
 # policy.encoder=none: no RGB-D encoder, a state-only DP / FP (rung 0 with policy.privileged).
 NO_ENCODER = "none"
 STATE_ONLY_POLICIES = ("dp", "fp")
-# Which objective each policy name trains with; the calibration variants share DP's / FP's.
-OBJECTIVES = {"dp": "diffusion", "cal_dp": "diffusion", "fp": "flow", "cal_fp": "flow"}
+# Which objective each policy name trains with; the calibration variants share DP's / FP's, and
+# the point-map policy (policies/pm_dp) DP's.
+OBJECTIVES = {"dp": "diffusion", "cal_dp": "diffusion", "fp": "flow", "cal_fp": "flow", "pm_dp": "diffusion"}
 
 
 def make_objective(config: PolicyConfig) -> Objective:
@@ -66,7 +68,7 @@ class DiffusionPolicy(Policy):
         self.config = config
         self.normalizer = normalizer
         self.objective = make_objective(config)
-        self.obs_encoder = make_obs_encoder(config)
+        self.obs_encoder = self._make_obs_encoder(config)
         self.unet = ConditionalUnet1D(
             input_dim=config.action_dim,
             global_cond_dim=self.obs_encoder.out_dim,
@@ -75,8 +77,21 @@ class DiffusionPolicy(Policy):
             kernel_size=config.kernel_size,
             n_groups=config.n_groups,
         )
+        self.aux_head: nn.Linear | None = None
+        if config.aux_object_weight > 0:
+            enc = getattr(self.obs_encoder, "rgbd_encoder", None)
+            if enc is None:
+                raise BadConfigError("policy.aux_object_weight needs an image encoder (not encoder=none)")
+            self.aux_head = nn.Linear(enc.out_dim, 3)
 
-    # --- hooks the calibration variant overrides ------------------------------------------------
+    # --- hooks the calibration and point-map variants override ---------------------------------
+
+    def _make_obs_encoder(self, config: PolicyConfig) -> nn.Module:
+        return make_obs_encoder(config)
+
+    def _inputs(self, batch: dict[str, Tensor], training: bool, generator: torch.Generator | None) -> dict[str, Tensor]:
+        """The batch the encoder sees: its state normalised in training, raw at inference."""
+        return batch
 
     def _context(self, batch: dict[str, Tensor], generator: torch.Generator | None, training: bool) -> Tensor | None:
         """Per-batch input besides the observations (the calibration sequence in Cal. DP)."""
@@ -93,18 +108,22 @@ class DiffusionPolicy(Policy):
 
     def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         """``generator`` (optional) fixes noise and timesteps, e.g. to overfit one batch in tests."""
+        batch = self._inputs(batch, True, generator)
         cond = self.obs_encoder(batch)
         context = self._context(batch, generator, training=True)
         cache = self._film_cache(cond)
-        return self.objective.loss(
-            lambda x, t: self._net(x, t, cond, context, cache), batch["action"].float(), generator
-        )
+        loss = self.objective.loss(lambda x, t: self._net(x, t, cond, context, cache), batch["action"].float(), generator)
+        if self.aux_head is not None:  # sim-only: the image features must say where the object is
+            pred = self.aux_head(self.obs_encoder.newest_image_features)
+            loss = loss + self.config.aux_object_weight * F.mse_loss(pred, batch["object_cam"].float())
+        return loss
 
     @torch.no_grad()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         # The caller picks train/eval mode (eval gives the centre crop); sampling never needs grads.
         if self.normalizer is None:
             raise BadConfigError("predict_action needs the normaliser the policy was trained with")
+        obs = self._inputs(obs, False, generator)
         obs = dict(obs, state=self.normalizer.normalize("state", obs["state"].float()))
         cond = self.obs_encoder(obs)
         context = self._context(obs, generator, training=False)

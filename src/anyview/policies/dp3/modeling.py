@@ -32,33 +32,15 @@ from torch.nn import functional as F
 from anyview.data.background import check_config as check_background
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError
+from anyview.geometry import depth_to_base_points
 from anyview.nn.encoders import StateMLP
-from anyview.nn.pose import calib_to_pose
 from anyview.nn.unet1d import ConditionalUnet1D
 from anyview.policies.base import Policy, PolicyConfig
 from anyview.policies.objectives import DiffusionObjective, NetFn, randn
 
 # ---------------------------------------------------------------- geometry (torch, batched)
-
-
-def depth_to_base_points(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor, Tensor]:
-    """Base-frame points [N, H*W, 3] and validity [N, H*W] of z-depth images [N, H, W] (metres,
-    0 or non-finite = invalid), intrinsics [N, 4] and calibration vectors [N, 7]."""
-    n, h, w = depth.shape
-    dev = depth.device
-    z = depth.float()
-    valid = torch.isfinite(z) & (z > 0)
-    z = torch.where(valid, z, torch.zeros_like(z))
-    fx, fy, cx, cy = (intrinsics.float()[:, i, None, None] for i in range(4))
-    v, u = torch.meshgrid(
-        torch.arange(h, device=dev, dtype=z.dtype), torch.arange(w, device=dev, dtype=z.dtype), indexing="ij"
-    )
-    cam = torch.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], dim=-1).view(n, h * w, 3)
-    t = calib_to_pose(calib.float())
-    rot, trans = t[:, :3, :3], t[:, :3, 3]
-    # p_B = R^T (p_C - t): the inverse of T_cam_from_base, without inverting a 4x4.
-    base = (cam - trans[:, None]) @ rot
-    return base, valid.view(n, h * w)
+# The back-projection itself is anyview.geometry's (shared with background removal and pm_dp);
+# it stays importable from here.
 
 
 def in_box(points: Tensor, lo: Tensor, hi: Tensor) -> Tensor:

@@ -1,0 +1,98 @@
+"""pm_dp configuration: the shared :class:`PolicyConfig` with the name set.
+
+The point-map policy's own settings live in ``PolicyConfig.extra`` (the shared config stays as
+it is, as for the STN baselines), e.g. ``anyview train --policy pm_dp ... policy.extra.pm_keypoints=xyz+uv``:
+
+- ``pm_keypoints`` (``xyz``): what each spatial-softmax attention map yields — ``xyz``, the
+  expected base-frame point under it (view-invariant by construction), or ``xyz+uv``, that and
+  the usual expected image-plane (u, v) of the same map;
+- ``pm_relative`` (false): the points relative to the current gripper tool point (the newest
+  state's xyz, metres) instead of absolute base-frame points;
+- ``pm_box_lo`` / ``pm_box_hi`` (unset): the workspace box (base frame, metres) that scales the
+  points into [-1, 1]: absolute points map the box onto [-1, 1]^3, relative ones are divided by
+  the box's size (two points of the box differ by at most 1 per axis). ``anyview train`` fills
+  it from the store's task workspace when unset, so the checkpoint carries it to evaluation;
+- ``pm_clip`` (1.0): the scaled points are clamped to [-pm_clip, pm_clip] (what lies outside
+  the box, e.g. a far wall, saturates at it instead of dominating the input).
+
+Of the shared fields, pm_dp reads DP's (encoder small_cnn | resnet18_gn, encoder_dim, crop,
+n_obs_images, the UNet and the DDPM/DDIM settings), ``background_removal`` with its box, and
+``calib_noise`` (constant schedule only): Gaussian noise on the calibration the training
+batches' point maps are built with, so that the policy learns to tolerate a miscalibration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from anyview.errors import BadConfigError
+from anyview.policies.base import PolicyConfig
+
+KEYPOINT_MODES = ("xyz", "xyz+uv")
+PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, "pm_box_lo": None, "pm_box_hi": None, "pm_clip": 1.0}
+ENCODERS = ("small_cnn", "resnet18_gn")
+
+
+@dataclass
+class PointMapDiffusionConfig(PolicyConfig):
+    policy: str = "pm_dp"
+
+
+def _box(name: str, v) -> tuple[float, float, float]:
+    try:
+        t = tuple(float(x) for x in v)
+    except (TypeError, ValueError):
+        t = ()
+    if len(t) != 3:
+        raise BadConfigError(f"policy.extra.{name} must be 3 numbers (base frame, metres), got {v}")
+    return t  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class PointMapSettings:
+    keypoints: str
+    relative: bool
+    box_lo: tuple[float, float, float]
+    box_hi: tuple[float, float, float]
+    clip: float
+
+    @property
+    def uv(self) -> bool:
+        return self.keypoints == "xyz+uv"
+
+    @classmethod
+    def from_config(cls, config: PolicyConfig) -> PointMapSettings:
+        extra = dict(config.extra or {})
+        unknown = sorted(k for k in extra if k.startswith("pm_") and k not in PM_DEFAULTS)
+        if unknown:
+            raise BadConfigError(f"unknown point-map settings {unknown}; known: {sorted(PM_DEFAULTS)}")
+        s = {**PM_DEFAULTS, **{k: v for k, v in extra.items() if k in PM_DEFAULTS}}
+        if s["pm_keypoints"] not in KEYPOINT_MODES:
+            raise BadConfigError(
+                f"policy.extra.pm_keypoints must be one of {', '.join(KEYPOINT_MODES)}, got {s['pm_keypoints']!r}"
+            )
+        if not isinstance(s["pm_relative"], bool):
+            raise BadConfigError(f"policy.extra.pm_relative must be true or false, got {s['pm_relative']!r}")
+        if s["pm_box_lo"] is None or s["pm_box_hi"] is None:
+            raise BadConfigError(
+                "pm_dp needs the workspace box policy.extra.pm_box_lo/pm_box_hi "
+                "(`anyview train` fills them from the store's task workspace)"
+            )
+        lo, hi = _box("pm_box_lo", s["pm_box_lo"]), _box("pm_box_hi", s["pm_box_hi"])
+        if not all(a < b for a, b in zip(lo, hi)):
+            raise BadConfigError(f"policy.extra.pm_box_lo {list(lo)} must be below pm_box_hi {list(hi)} on every axis")
+        try:
+            clip = float(s["pm_clip"])
+        except (TypeError, ValueError):
+            clip = float("nan")
+        if not clip > 0:
+            raise BadConfigError(f"policy.extra.pm_clip must be a number > 0, got {s['pm_clip']!r}")
+        if config.encoder not in ENCODERS:
+            raise BadConfigError(f"pm_dp's encoder must be one of {', '.join(ENCODERS)}, got {config.encoder!r}")
+        if config.calib_noise < 0:
+            raise BadConfigError(f"calib_noise must be >= 0, got {config.calib_noise}")
+        if config.calib_noise > 0 and config.calib_noise_schedule != "constant":
+            raise BadConfigError(
+                f"pm_dp takes calib_noise with the constant schedule only, got {config.calib_noise_schedule!r}"
+            )
+        return cls(s["pm_keypoints"], s["pm_relative"], lo, hi, clip)

@@ -1,0 +1,315 @@
+"""pm_dp: Diffusion Policy that sees in the robot's frame, through calibrated point maps.
+
+Cal. DP hands the calibration to the network as seven numbers; pm_dp uses it the way geometry
+does. Every frame's depth is back-projected through the intrinsics and the calibration the
+policy is *told* (``batch["calib"]``; :func:`anyview.geometry.depth_to_base_points`, as DP3 and
+the background removal) into each pixel's 3-D point in the robot base frame. The image encoder
+sees 7 channels: RGB (normalised as :class:`~anyview.nn.encoders.RgbdEncoder` does), the point
+scaled by the task's workspace box into [-1, 1] (clamped to ``pm_clip``; 0 where the depth is
+invalid) and the validity mask. The point map is computed at full resolution and then cropped
+with RGB and the mask through one window (``policy.crop``).
+
+The keypoint head reads positions from that map: each of its spatial-softmax attention maps
+yields the expected scaled base-frame point under it, the attention renormalised over the
+feature-map cells holding a valid pixel and the point map average-pooled with its validity
+down to the feature map's resolution. Where two cameras attend to the same physical point the
+keypoint is the same: view-invariant by construction. ``pm_keypoints: xyz+uv`` adds the usual
+image-plane keypoints of the same maps; ``pm_relative`` makes the points relative to the current
+gripper tool point (the newest state's xyz).
+
+Backbones: the cpu preset's small CNN (4x4 stride-4 patchify stem, two 3x3 convs, 32 keypoints)
+with 7 input channels; the paper preset's ResNet-18-GN with its average pool beside the same
+keypoint head on its last map. The rest is DP: the newest ``n_obs_images`` frames' features and
+all ``n_obs`` states' features condition the ConditionalUnet1D, trained in one stage with the
+DDPM objective, sampled with DDIM or DDPM.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from anyview.data.background import BackgroundRemoval
+from anyview.data.dataset import Normalizer
+from anyview.errors import BadConfigError
+from anyview.geometry import depth_to_base_points
+from anyview.nn.encoders import _RGB_MEAN, _RGB_STD, CropAugment, ResNet18GN, SmallCNN, StateMLP, newest_frames
+from anyview.nn.unet1d import ConditionalUnet1D
+from anyview.policies.base import PolicyConfig
+from anyview.policies.dp.modeling import DiffusionPolicy, make_objective
+from anyview.policies.objectives import randn
+from anyview.policies.pm_dp.configuration import PointMapSettings
+
+N_KEYPOINTS = 32
+IN_CHANNELS = 7  # RGB, scaled XYZ, validity
+# The gripper's tool point (base frame, metres) [B, 3], put into the batch by the policy for the
+# end-effector-centred variant: the newest state's xyz, un-normalised.
+ORIGIN_KEY = "pm_origin"
+
+
+# ---------------------------------------------------------------- the point map
+
+
+def point_map(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor, Tensor]:
+    """Base-frame points [N,3,H,W] (metres) and validity [N,1,H,W] of depth images [N,1,H,W]
+    (metres, 0 = no reading), intrinsics [N,4] and calibrations [N,7] (``T_cam_from_base``)."""
+    if depth.dim() != 4 or depth.shape[1] != 1:
+        raise ValueError(f"depth must be [N,1,H,W], got {tuple(depth.shape)}")
+    n, _, h, w = depth.shape
+    pts, valid = depth_to_base_points(depth[:, 0], intrinsics, calib)
+    return pts.view(n, h, w, 3).permute(0, 3, 1, 2), valid.view(n, 1, h, w)
+
+
+def scale_points(
+    xyz: Tensor, valid: Tensor, lo: Tensor, hi: Tensor, clip: float = 1.0, origin: Tensor | None = None
+) -> Tensor:
+    """Points [N,3,H,W] scaled by the box ``lo..hi`` [3]: without ``origin`` the box onto
+    [-1, 1]^3; with ``origin`` [N,3], ``(p - origin) / (hi - lo)``. Clamped to [-clip, clip],
+    0 where invalid."""
+    lo, hi = lo.view(1, 3, 1, 1), hi.view(1, 3, 1, 1)
+    if origin is None:
+        s = (xyz - (lo + hi) * 0.5) / ((hi - lo) * 0.5)
+    else:
+        s = (xyz - origin.view(-1, 3, 1, 1)) / (hi - lo)
+    return s.clamp(-clip, clip).masked_fill(~valid, 0.0)
+
+
+def pool_point_map(xyz: Tensor, valid: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tensor]:
+    """The mean point of each cell's valid pixels [N,3,h,w] and whether the cell has one
+    [N,1,h,w], on the ``size`` grid (adaptive average pooling; exact blocks where it divides)."""
+    m = valid.to(xyz.dtype)
+    count = F.adaptive_avg_pool2d(m, size)
+    total = F.adaptive_avg_pool2d(xyz * m, size)
+    ok = count > 0
+    return torch.where(ok, total / count.clamp_min(1e-12), torch.zeros_like(total)), ok
+
+
+def expected_points(logits: Tensor, xyz: Tensor, ok: Tensor) -> Tensor:
+    """Keypoints [N,K,3]: the expected point of cell points ``xyz`` [N,3,h,w] under each softmax
+    attention map of ``logits`` [N,K,h,w], renormalised over the cells where ``ok`` [N,1,h,w].
+    An image without a valid cell gives 0."""
+    n, k = logits.shape[:2]
+    flat_ok = ok.flatten(2)  # [N,1,hw]
+    flat_ok = flat_ok | ~flat_ok.any(dim=-1, keepdim=True)  # none valid: plain softmax, points are 0
+    attn = logits.flatten(2).masked_fill(~flat_ok, float("-inf")).softmax(dim=-1)  # [N,K,hw]
+    return attn @ xyz.flatten(2).transpose(1, 2)  # [N,K,3]
+
+
+def expected_uv(logits: Tensor) -> Tensor:
+    """The image-plane keypoints [N, 2K] of :class:`~anyview.nn.encoders.SpatialSoftmax`."""
+    n, k, h, w = logits.shape
+    attn = logits.flatten(2).softmax(dim=-1).view(n, k, h, w)
+    ys = torch.linspace(-1.0, 1.0, h, device=logits.device, dtype=attn.dtype)
+    xs = torch.linspace(-1.0, 1.0, w, device=logits.device, dtype=attn.dtype)
+    return torch.cat([(attn.sum(dim=2) * xs).sum(dim=-1), (attn.sum(dim=3) * ys).sum(dim=-1)], dim=-1)
+
+
+class PointMapKeypoints(nn.Module):
+    """Feature map [N,C,h,w] + scaled point map [N,3,H,W] + validity [N,1,H,W] -> keypoints
+    [N, K*3] (``xyz``) or [N, K*3 + 2K] (``xyz+uv``)."""
+
+    def __init__(self, in_channels: int, n_keypoints: int = N_KEYPOINTS, uv: bool = False) -> None:
+        super().__init__()
+        self.to_maps = nn.Conv2d(in_channels, n_keypoints, 1)
+        self.uv = bool(uv)
+        self.out_dim = n_keypoints * (5 if uv else 3)
+
+    def points(self, fmap: Tensor, xyz: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+        """The xyz keypoints [N,K,3] (scaled point-map units) and the attention logits [N,K,h,w]."""
+        logits = self.to_maps(fmap).float()
+        cells, ok = pool_point_map(xyz.float(), valid, tuple(logits.shape[-2:]))
+        return expected_points(logits, cells, ok), logits
+
+    def forward(self, fmap: Tensor, xyz: Tensor, valid: Tensor) -> Tensor:
+        kp, logits = self.points(fmap, xyz, valid)
+        out = kp.flatten(1)
+        if self.uv:
+            out = torch.cat([out, expected_uv(logits)], dim=-1)
+        return out
+
+
+class PointMapCNN(nn.Module):
+    """The cpu preset's small CNN on the 7-channel input, with the point-map keypoint head."""
+
+    def __init__(self, out_dim: int = 128, uv: bool = False, width: int = 32, n_keypoints: int = N_KEYPOINTS) -> None:
+        super().__init__()
+        self.out_dim = int(out_dim)
+        self.features = SmallCNN(IN_CHANNELS, out_dim, width, n_keypoints).features  # the same layers
+        self.head = PointMapKeypoints(2 * width, n_keypoints, uv)
+        self.proj = nn.Linear(self.head.out_dim, out_dim)
+
+    def feature_map(self, x: Tensor) -> Tensor:
+        return self.features(x.contiguous(memory_format=torch.channels_last))
+
+    def forward(self, x: Tensor, xyz: Tensor, valid: Tensor) -> Tensor:
+        return self.proj(self.head(self.feature_map(x), xyz, valid))
+
+
+class PointMapResNet(nn.Module):
+    """ResNet-18-GN on the 7-channel input: its average pool beside the keypoint head on its last map."""
+
+    def __init__(self, out_dim: int = 512, uv: bool = False, n_keypoints: int = N_KEYPOINTS) -> None:
+        super().__init__()
+        self.out_dim = int(out_dim)
+        r = ResNet18GN(IN_CHANNELS, out_dim)
+        self.stem, self.layers = r.stem, r.layers  # its own projection is replaced below
+        self.head = PointMapKeypoints(512, n_keypoints, uv)
+        self.proj = nn.Linear(512 + self.head.out_dim, out_dim)
+
+    def feature_map(self, x: Tensor) -> Tensor:
+        return self.layers(self.stem(x))
+
+    def forward(self, x: Tensor, xyz: Tensor, valid: Tensor) -> Tensor:
+        fmap = self.feature_map(x)
+        return self.proj(torch.cat([fmap.mean(dim=(2, 3)), self.head(fmap, xyz, valid)], dim=-1))
+
+
+class PointMapEncoder(nn.Module):
+    """rgb uint8 [N,3,H,W] + depth metres [N,1,H,W] + intrinsics [N,4] + calib [N,7] (+ origin
+    [N,3] when relative) -> features [N, out_dim]."""
+
+    def __init__(self, backbone: nn.Module, settings: PointMapSettings, crop: CropAugment | None = None) -> None:
+        super().__init__()
+        self.backbone = backbone
+        self.crop = crop
+        self.relative = settings.relative
+        self.clip = float(settings.clip)
+        self.out_dim: int = int(backbone.out_dim)
+        self.register_buffer("box_lo", torch.tensor(settings.box_lo, dtype=torch.float32), persistent=False)
+        self.register_buffer("box_hi", torch.tensor(settings.box_hi, dtype=torch.float32), persistent=False)
+        mean, std = torch.tensor(_RGB_MEAN).view(1, 3, 1, 1), torch.tensor(_RGB_STD).view(1, 3, 1, 1)
+        self.register_buffer("rgb_scale", 1.0 / std, persistent=False)
+        self.register_buffer("rgb_scale_u8", 1.0 / (255.0 * std), persistent=False)
+        self.register_buffer("rgb_shift", -mean / std, persistent=False)
+
+    def preprocess(
+        self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor, origin: Tensor | None = None
+    ) -> Tensor:
+        """The backbone's input [N,7,h,w] (RGB, scaled XYZ, validity), after the (optional) crop."""
+        if rgb.shape[-2:] != depth.shape[-2:]:
+            raise ValueError(f"rgb is {tuple(rgb.shape[-2:])} but depth is {tuple(depth.shape[-2:])}")
+        if self.relative and origin is None:
+            raise ValueError("the end-effector-centred point map needs the gripper's position (origin)")
+        xyz, valid = point_map(depth, intrinsics, calib)  # full resolution, before any crop
+        n, _, h, w = rgb.shape
+        x = torch.empty((n, IN_CHANNELS, h, w), dtype=torch.float32, device=rgb.device)
+        scale = self.rgb_scale_u8 if rgb.dtype == torch.uint8 else self.rgb_scale
+        x[:, :3].copy_(rgb).mul_(scale).add_(self.rgb_shift)
+        x[:, 3:6] = scale_points(xyz, valid, self.box_lo, self.box_hi, self.clip, origin if self.relative else None)
+        x[:, 6:] = valid
+        if self.crop is not None:
+            x = self.crop.crop_channels(x)  # one window for RGB, XYZ and validity
+        return x
+
+    def forward(
+        self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor, origin: Tensor | None = None
+    ) -> Tensor:
+        x = self.preprocess(rgb, depth, intrinsics, calib, origin)
+        return self.backbone(x, x[:, 3:6], x[:, 6:] > 0.5)
+
+    def keypoints(
+        self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor, origin: Tensor | None = None
+    ) -> Tensor:
+        """The xyz keypoints [N,K,3] of the frames, in scaled point-map units (what the features see)."""
+        x = self.preprocess(rgb, depth, intrinsics, calib, origin)
+        return self.backbone.head.points(self.backbone.feature_map(x), x[:, 3:6], x[:, 6:] > 0.5)[0]
+
+    def extra_repr(self) -> str:
+        return f"relative={self.relative}, clip={self.clip}"
+
+
+class PointMapObsEncoder(nn.Module):
+    """Batch dict -> [B, n_images*frame + T*state], in :class:`~anyview.nn.encoders.ObsEncoder`'s
+    layout. The newest ``n_images`` frames (background removed when configured) become point maps
+    with their sample's intrinsics and told calibration."""
+
+    def __init__(
+        self,
+        frame_encoder: PointMapEncoder,
+        state_mlp: StateMLP,
+        n_obs: int,
+        n_images: int,
+        background: nn.Module | None = None,
+    ) -> None:
+        super().__init__()
+        self.frame_encoder = frame_encoder
+        self.state_mlp = state_mlp
+        self.background = background
+        self.n_obs, self.n_images = int(n_obs), int(n_images)
+        self.out_dim = self.n_images * frame_encoder.out_dim + self.n_obs * int(state_mlp.out_dim)
+
+    def forward(self, batch: dict[str, Tensor]) -> Tensor:
+        rgb, depth, state = batch["rgb"], batch["depth"], batch["state"]
+        b, t = rgb.shape[:2]
+        if t != self.n_obs or depth.shape[:2] != (b, t) or state.shape[:2] != (b, t):
+            raise ValueError(
+                f"expected {self.n_obs} observation frames, got rgb {tuple(rgb.shape)}, "
+                f"depth {tuple(depth.shape)}, state {tuple(state.shape)}"
+            )
+        k = self.n_images
+        frames_rgb, frames_depth = newest_frames(batch, k, self.background)
+        intr = batch["intrinsics"].repeat_interleave(k, dim=0)
+        calib = batch["calib"].repeat_interleave(k, dim=0)
+        origin = batch.get(ORIGIN_KEY)
+        if origin is not None:
+            origin = origin.float().repeat_interleave(k, dim=0)
+        img = self.frame_encoder(frames_rgb, frames_depth, intr, calib, origin)
+        st = self.state_mlp(state.float())
+        if k == t:
+            return torch.cat([img.view(b, t, -1), st.view(b, t, -1)], dim=-1).flatten(1)
+        return torch.cat([img.view(b, -1), st.view(b, -1)], dim=-1)
+
+
+def make_point_map_encoder(config: PolicyConfig, settings: PointMapSettings) -> PointMapObsEncoder:
+    if config.crop is not None and config.crop > config.image_size:
+        raise BadConfigError(f"crop {config.crop} is larger than image_size {config.image_size}")
+    n_images = config.n_obs if config.n_obs_images is None else config.n_obs_images
+    if not 1 <= n_images <= config.n_obs:
+        raise BadConfigError(f"n_obs_images must be in 1..n_obs={config.n_obs}, got {config.n_obs_images}")
+    if config.encoder == "small_cnn":
+        backbone: nn.Module = PointMapCNN(config.encoder_dim, settings.uv)
+    else:
+        backbone = PointMapResNet(config.encoder_dim, settings.uv)
+    crop = CropAugment(config.crop) if config.crop else None
+    frame = PointMapEncoder(backbone, settings, crop)
+    state_mlp = StateMLP(config.state_dim, config.state_embed_dim, config.state_embed_dim)
+    return PointMapObsEncoder(frame, state_mlp, config.n_obs, n_images, BackgroundRemoval.from_config(config))
+
+
+# ---------------------------------------------------------------- the policy
+
+
+class PointMapDiffusionPolicy(DiffusionPolicy):
+    """DP with the point-map observation encoder; the UNet, objective and sampling are DP's."""
+
+    def __init__(self, config: PolicyConfig, normalizer: Normalizer | None = None) -> None:
+        if getattr(config, "aux_object_weight", 0.0):
+            raise BadConfigError("policy.aux_object_weight (an auxiliary head on DP's RGB-D features) is not for pm_dp")
+        self.settings = PointMapSettings.from_config(config)
+        super().__init__(config, normalizer)
+
+    def _make_obs_encoder(self, config: PolicyConfig) -> nn.Module:
+        return make_point_map_encoder(config, self.settings)
+
+    def _inputs(self, batch: dict[str, Tensor], training: bool, generator: torch.Generator | None) -> dict[str, Tensor]:
+        # Training batches carry normalised states and get the calibration noise; observations do not.
+        return self._with_inputs(batch, training, generator if training else False)
+
+    def _with_inputs(
+        self, batch: dict[str, Tensor], state_normalised: bool, noise: torch.Generator | None | bool
+    ) -> dict[str, Tensor]:
+        """``batch`` with the gripper's position (relative variant) and, in training with
+        ``calib_noise``, a perturbed told calibration (``noise``: False = none, else the generator)."""
+        out = dict(batch)
+        if self.settings.relative:
+            state = batch["state"][:, -1].float()
+            if state_normalised:
+                if self.normalizer is None:
+                    raise BadConfigError("pm_relative needs the normaliser the policy was trained with")
+                state = self.normalizer.unnormalize("state", state)
+            out[ORIGIN_KEY] = state[:, :3]
+        if noise is not False and self.config.calib_noise > 0:
+            calib = batch["calib"].float()
+            out["calib"] = calib + self.config.calib_noise * randn(tuple(calib.shape), noise, calib.device)
+        return out
