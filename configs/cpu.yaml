@@ -1,11 +1,18 @@
-# Laptop-CPU preset: 64x64 RGB-D, a small CNN, sized so both stages of Cal. DP on 100
-# pick_cube episodes (~2,050 training windows: 32 steps per epoch) finish within an hour on
-# 2 cores: 6,400 + 1,920 steps, ~22 min at the benchmarked 390 / 520 samples/s, ~50 min on a
-# busy VM (2.4 steps/s measured; see docs/benchmarks.md).
+# Laptop-CPU preset: 64x64 RGB-D, a small CNN; the recipe chosen by measurement on the
+# diagnostic ladder (docs/results/ladder/README.md, `python benchmarks/ladder.py`):
+# - 2 observation steps (state and image), not 8: with an 8-step state history the policy
+#   replays the motion in it and ignores its images (the "copycat" failure);
+# - random 56 px crops of the 64 px frames in training (centre crop at test), RGB and depth alike;
+# - a sim-only auxiliary loss: the image features must predict the task object's position in the
+#   camera frame (policy.aux_object_weight; off, with a note, for stores without object poses and
+#   for policies without the head). One fixed camera, pick_cube, 200 episodes, 6,400 steps:
+#   46% without it, 76% with it (50 episodes each, same seeds).
+# 90 epochs are ~6,400 steps on 200 pick_cube episodes (~72 steps per epoch); Cal. DP's stage 2
+# gets 20 more epochs.
 batch_size: 64
 lr: 5.0e-4
-epochs: 200         # stage 1
-stage2_epochs: 60   # stage 2 (calibration policies)
+epochs: 90          # stage 1
+stage2_epochs: 20   # stage 2 (calibration policies)
 warmup_steps: 50
 checkpoint_every: 500
 log_every: 20
@@ -17,12 +24,10 @@ policy:
   state_embed_dim: 64
   down_dims: [64, 128, 256]
   diffusion_step_embed_dim: 64
-  n_obs: 8
-  # Only the latest 2 of the 8 frames go through the CNN (the state MLP sees all 8), as
-  # diffusion_policy's 2 observation steps: the CNN on all 8 frames alone costs ~220 ms of a
-  # batch-64 step on 2 cores, more than the whole >= 300 samples/s budget (213 ms). The paper
-  # preset keeps all 8 (n_obs_images unset).
+  n_obs: 2
   n_obs_images: 2
+  crop: 56
+  aux_object_weight: 1.0
   horizon: 8
   num_train_timesteps: 100
   num_inference_steps: 10

@@ -19,7 +19,7 @@ from anyview.errors import AnyviewError
 
 TINY_TRAIN = (
     "max_steps=2", "batch_size=8", "epochs=1", "stage2_epochs=1", "warmup_steps=1", "log_every=1", "val_fraction=0.0",
-    "threads=1", "policy.image_size=32", "policy.encoder_dim=16", "policy.state_embed_dim=16", "policy.down_dims=[16,32,64]",
+    "threads=1", "policy.image_size=32", "policy.crop=28", "policy.encoder_dim=16", "policy.state_embed_dim=16", "policy.down_dims=[16,32,64]",
     "policy.diffusion_step_embed_dim=16", "policy.n_groups=4", "policy.num_inference_steps=2", "policy.n_obs=2",
 )  # fmt: skip
 TINY = Scale("tiny", "cpu", 32, 2, 2, (1, 2), train_overrides=TINY_TRAIN, videos=0)

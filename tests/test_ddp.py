@@ -156,7 +156,7 @@ def test_torchrun_cli_run(store, tmp_path):
 
     args = ["-m", "anyview", "train", "--policy", "dp", "--dataset", str(store), "--out", str(tmp_path / "run"),
             "--max-steps", "4", "batch_size=8", "log_every=2", "warmup_steps=2", "val_fraction=0"]  # fmt: skip
-    args += [f"policy.{k}={json.dumps(v)}" for k, v in TINY_POLICY.items()]
+    args += [f"policy.{k}={json.dumps(v)}" for k, v in TINY_POLICY.items()] + ["policy.crop=null"]  # the preset's 56 px crop > 32
     r = launch(args, tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert r.stdout.count("trained dp: 4 steps") == 2  # each rank returns the same result

@@ -187,8 +187,8 @@ def _estimator(args: argparse.Namespace) -> str | None:
 def cmd_demo(args: argparse.Namespace) -> int:
     from anyview.demo import run_demo
 
-    run_demo(args.out, task=args.task, episodes=args.episodes, epochs=args.epochs, stage2_epochs=args.stage2_epochs,
-             eval_episodes=args.eval_episodes, videos=args.videos, workers=args.workers)  # fmt: skip
+    run_demo(args.out, task=args.task, episodes=args.episodes, steps=args.steps, eval_episodes=args.eval_episodes,
+             videos=args.videos, workers=args.workers)  # fmt: skip
     return 0
 
 
@@ -334,15 +334,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser(
         "demo",
-        help="the main job at laptop scale: generate, train Cal. DP, evaluate, report",
-        description="Generate a small expert store, train the Calibration Diffusion Policy (cpu preset, both stages), "
-        "evaluate it closed-loop from unseen viewpoints and write OUT/report.md. Rerunning resumes what is done.",
+        help="the main job at laptop scale: generate, train DP from one camera, evaluate, report",
+        description="Generate a small expert store from the task's fixed camera, train DP with the cpu preset's recipe, "
+        "evaluate it closed-loop from that camera and from new free viewpoints, and write OUT/report.md. "
+        "Rerunning resumes what is done.",
     )
     s.add_argument("--out", default="outputs/demo", help="output folder (default: outputs/demo)")
     s.add_argument("--task", default="pick_cube", help="task (default: pick_cube)")
-    s.add_argument("--episodes", type=int, default=60, help="expert episodes to generate (default: 60)")
-    s.add_argument("--epochs", type=int, default=60, help="stage-1 epochs (default: 60)")
-    s.add_argument("--stage2-epochs", type=int, default=20, help="stage-2 epochs (default: 20)")
+    s.add_argument("--episodes", type=int, default=100, help="expert episodes to generate (default: 100)")
+    s.add_argument("--steps", type=int, default=2500, help="training steps (default: 2500)")
     s.add_argument("--eval-episodes", type=int, default=20, help="evaluation episodes (default: 20)")
     s.add_argument("--videos", type=int, default=4, help="videos of the first K evaluation episodes (default: 4)")
     s.add_argument("--workers", type=int, default=2, help="simulation processes (default: 2)")

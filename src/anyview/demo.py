@@ -1,9 +1,14 @@
-"""`anyview demo`: the main job at laptop scale — generate, train Cal. DP, evaluate, report.
+"""`anyview demo`: the main job at laptop scale — generate, train, evaluate, report.
+
+The demo trains what works at this scale: DP with the cpu preset's recipe (2 observation steps,
+random crops, the sim-only auxiliary object loss) from the task's one ``fixed`` camera, the
+first image rung of the diagnostic ladder (docs/results/ladder). It evaluates that policy
+closed-loop from the same camera on unseen object placements, and then — the problem anyview
+exists for — from new free viewpoints, where a fixed-camera policy is expected to fail.
 
 Every step writes into ``--out`` and reuses what a previous run finished (the store is resumed,
 training resumes from its last checkpoint), so an interrupted demo picks up where it stopped.
-The report says what was measured, with its episode count, seeds and interval; at this scale
-the policy is far from the paper's, and the report says so rather than dress it up.
+The report says what was measured, with its episode count, seeds and interval, and nothing else.
 """
 
 from __future__ import annotations
@@ -19,23 +24,21 @@ def _minutes(s: float) -> str:
     return f"{s / 60:.1f} min"
 
 
-def plan_minutes(episodes: int, epochs: int, stage2_epochs: int, eval_episodes: int, samples_per_s: float = 250.0) -> dict:
-    """A time estimate for the announcement: pick_cube episodes are ~23 frames, training runs
-    at ~250-330 samples/s on 2 cores and an evaluation episode takes ~2-3 s with 2 workers."""
-    frames = 23 * episodes
+def plan_minutes(episodes: int, steps: int, eval_episodes: int, steps_per_s: float = 3.0) -> dict:
+    """A time estimate for the announcement: generation runs at ~2 episodes/s with 2 workers,
+    training at ~3-4 steps/s on 2 cores (measured for this recipe), an evaluation episode ~1.5 s."""
     return {
-        "generate": episodes * 0.7,
-        "train": frames * (epochs + stage2_epochs) / samples_per_s + 20,
-        "evaluate": eval_episodes * 2.5 + 10,
+        "generate": episodes * 0.5 + 10,
+        "train": steps / steps_per_s + 20,
+        "evaluate": 2 * (eval_episodes * 1.5 + 10),
     }
 
 
 def run_demo(
     out: str | Path = "outputs/demo",
     task: str = "pick_cube",
-    episodes: int = 60,
-    epochs: int = 60,
-    stage2_epochs: int = 20,
+    episodes: int = 100,
+    steps: int = 2500,
     eval_episodes: int = 20,
     videos: int = 4,
     workers: int = 2,
@@ -43,43 +46,45 @@ def run_demo(
 ) -> Path:
     from anyview.data.generate import generate
     from anyview.evaluation import EvalConfig, evaluate
-    from anyview.train import TrainConfig, apply_overrides, load_preset, train
+    from anyview.train import TrainConfig, load_preset, train
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    est = plan_minutes(episodes, epochs, stage2_epochs, eval_episodes)
+    est = plan_minutes(episodes, steps, eval_episodes)
     total = sum(est.values())
     print(
-        f"anyview demo: {task}, {episodes} expert episodes -> Cal. DP (cpu preset, {epochs} + {stage2_epochs} epochs) "
-        f"-> {eval_episodes} closed-loop episodes from unseen viewpoints.\n"
+        f"anyview demo: {task}, {episodes} expert episodes from one fixed camera -> DP (cpu preset, {steps} steps) "
+        f"-> {eval_episodes} closed-loop episodes from that camera, then {eval_episodes} from new viewpoints.\n"
         f"This takes about {total / 60:.0f} minutes on a 2-core CPU "
         f"(generate ~{_minutes(est['generate'])}, train ~{_minutes(est['train'])}, evaluate ~{_minutes(est['evaluate'])}).",
         flush=True,
     )
     times = {}
-    store = out / f"{task}.zarr"
+    store = out / f"{task}_fixed.zarr"
     t0 = time.time()
     resume = store.exists() and committed_episodes(open_store(store, check_values=False)) < episodes
     if not store.exists() or resume:
-        generate(task, episodes, store, image_size=64, workers=workers, seed=0, resume=resume, progress=progress)
+        generate(task, episodes, store, image_size=64, workers=workers, seed=0, view_space="fixed", resume=resume, progress=progress)
     times["generate_s"] = time.time() - t0
 
     t0 = time.time()
-    d = apply_overrides(load_preset("cpu"), [f"epochs={epochs}", f"stage2_epochs={stage2_epochs}"])
-    cfg = TrainConfig.from_dict(d)
-    run = out / "cal_dp"
-    train("cal_dp", store, run, cfg, progress=progress)
+    cfg = TrainConfig.from_dict({**load_preset("cpu"), "max_steps": steps})
+    run = out / "dp"
+    train("dp", store, run, cfg, progress=progress)
     times["train_s"] = time.time() - t0
 
-    t0 = time.time()
-    ev_dir = out / "eval"
-    info = evaluate(EvalConfig(str(run), task, episodes=eval_episodes, workers=workers, videos=videos), ev_dir, progress=progress)
-    times["evaluate_s"] = time.time() - t0
-    report = write_report(out, task, episodes, cfg, run, info, times)
-    a = info["aggregated"]
+    infos = {}
+    for name, space in (("eval_fixed", "fixed"), ("eval_free_view", "default")):
+        t0 = time.time()
+        ec = EvalConfig(str(run), task, episodes=eval_episodes, workers=workers, videos=videos, view_space=space)
+        infos[name] = evaluate(ec, out / name, progress=progress)
+        times[f"{name}_s"] = time.time() - t0
+    report = write_report(out, task, episodes, steps, run, infos, times)
+    a, f = infos["eval_fixed"]["aggregated"], infos["eval_free_view"]["aggregated"]
     print(
-        f"Cal. DP on {task}: {a['pc_success']:.0f}% success ({a['n_success']}/{a['n_episodes']}, 95% CI "
-        f"{a['ci95_low']:.0f}-{a['ci95_high']:.0f}%). Report: {report}",
+        f"DP on {task}: {a['pc_success']:.0f}% from its fixed camera ({a['n_success']}/{a['n_episodes']}, 95% CI "
+        f"{a['ci95_low']:.0f}-{a['ci95_high']:.0f}%), {f['pc_success']:.0f}% from new viewpoints "
+        f"({f['n_success']}/{f['n_episodes']}). Report: {report}",
         flush=True,
     )
     return report
@@ -93,45 +98,55 @@ def _final_loss(run: Path) -> float | None:
     return lines[-1]["loss"] if lines else None
 
 
-def write_report(out: Path, task: str, episodes: int, cfg, run: Path, info: dict, times: dict) -> Path:
+def _row(label: str, info: dict) -> str:
     a = info["aggregated"]
-    seeds = info["seeds"]
+    s = info["seeds"]
+    return (f"| {label} | **{a['pc_success']:.1f}%** ({a['n_success']}/{a['n_episodes']}) | "
+            f"{a['ci95_low']:.1f}% – {a['ci95_high']:.1f}% | {s[0]}–{s[-1]} |")  # fmt: skip
+
+
+def write_report(out: Path, task: str, episodes: int, steps: int, run: Path, infos: dict, times: dict) -> Path:
+    fixed, free = infos["eval_fixed"], infos["eval_free_view"]
     rel = lambda p: str(Path(p).relative_to(out)) if p else "-"
-    videos = "\n".join(f"- [{Path(v).name}]({rel(v)})" for v in info["videos"]) or "- (none)"
-    l1, l2 = _final_loss(run / "stage1"), _final_loss(run / "stage2")
+    videos = "\n".join(f"- [{Path(v).name}]({rel(v)})" for v in fixed["videos"] + free["videos"]) or "- (none)"
+    loss = _final_loss(run)
     text = f"""# anyview demo report
 
-Task **{task}**; Calibration Diffusion Policy trained on {episodes} expert episodes (store
-`{task}.zarr`, scene seeds from 0) with the `cpu` preset for {cfg.epochs} epochs of stage 1 (DP)
-and {cfg.stage2_epochs} of stage 2 (calibration network), then evaluated closed-loop.
+Task **{task}**; Diffusion Policy trained on {episodes} expert episodes (store `{task}_fixed.zarr`, scene
+seeds from 0) seen from the task's one `fixed` camera, with the `cpu` preset (2 observation steps,
+56 px random crops, the simulation-only auxiliary object loss) for {steps} steps, then evaluated
+closed-loop on unseen object placements (seeds disjoint from the training seeds).
 
-| | |
-|---|---|
-| success | **{a['pc_success']:.1f}%** ({a['n_success']}/{a['n_episodes']} episodes) |
-| 95% Wilson interval | {a['ci95_low']:.1f}% – {a['ci95_high']:.1f}% |
-| protocol | {info['protocol']}: a new viewpoint ({info['view_space']} view space) and object placement every episode |
-| evaluation seeds | {seeds[0]}–{seeds[-1]} (disjoint from the training seeds) |
-| final training loss | stage 1 {l1 if l1 is None else f'{l1:.4f}'}, stage 2 {l2 if l2 is None else f'{l2:.4f}'} |
-| time | generate {_minutes(times['generate_s'])}, train {_minutes(times['train_s'])}, evaluate {_minutes(times['evaluate_s'])} |
+| evaluation | success | 95% Wilson interval | seeds |
+|---|---|---|---|
+{_row("the training camera (`fixed` view space)", fixed)}
+{_row("new free viewpoints (`default` view space)", free)}
 
-This is a laptop-scale run: {episodes} episodes and minutes of training, where the paper trains on
-hundreds of episodes for 1,400 epochs on a GPU. Expect a low success rate here; the same
-commands at the `paper` preset are the real experiment.
+Final training loss {loss if loss is None else f'{loss:.4f}'}. Time: generate {_minutes(times['generate_s'])},
+train {_minutes(times['train_s'])}, evaluate {_minutes(times['eval_fixed_s'] + times['eval_free_view_s'])}.
 
-Pictures: [contact sheet]({rel(info['contact_sheet'])}) (predicted 8-step end-effector path drawn
-through the calibration; green frame = success), loss curves
-[stage 1](cal_dp/stage1/loss_curve.png) and [stage 2](cal_dp/stage2/loss_curve.png), and videos:
+The second row is the problem anyview is for: a policy trained from one camera is not expected to
+work when the camera moves. The Calibration Diffusion Policy (`anyview train --policy cal_dp`) and
+the point-map policy (`--policy pm_dp`) are trained on free-view stores for that; their measured
+results, and the ladder this recipe was chosen on, are in docs/results/ladder/README.md. Nothing
+here has been run at the `paper` preset.
+
+Pictures: contact sheets [fixed camera]({rel(fixed['contact_sheet'])}) and
+[free view]({rel(free['contact_sheet'])}) (predicted 8-step end-effector path drawn through the
+calibration; green frame = success), the [loss curve](dp/loss_curve.png), and videos:
 
 {videos}
 
-Per-episode results: [eval/eval_info.json](eval/eval_info.json).
+Per-episode results: [eval_fixed/eval_info.json](eval_fixed/eval_info.json),
+[eval_free_view/eval_info.json](eval_free_view/eval_info.json).
 
 Reproduce:
 
 ```
-anyview generate --task {task} --episodes {episodes} --image-size 64 --out {out}/{task}.zarr
-anyview train --policy cal_dp --dataset {out}/{task}.zarr --out {out}/cal_dp epochs={cfg.epochs} stage2_epochs={cfg.stage2_epochs}
-anyview eval --checkpoint {out}/cal_dp --task {task} --episodes {a['n_episodes']} --videos {len(info['videos'])} --out {out}/eval
+anyview generate --task {task} --episodes {episodes} --view-space fixed --image-size 64 --out {out}/{task}_fixed.zarr
+anyview train --policy dp --dataset {out}/{task}_fixed.zarr --out {out}/dp --max-steps {steps}
+anyview eval --checkpoint {out}/dp --task {task} --episodes {fixed['aggregated']['n_episodes']} --view-space fixed --out {out}/eval_fixed
+anyview eval --checkpoint {out}/dp --task {task} --episodes {free['aggregated']['n_episodes']} --view-space default --out {out}/eval_free_view
 ```
 """
     path = out / "report.md"

@@ -432,6 +432,33 @@ def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, ca
     return ds, train_eps, val_eps
 
 
+AUX_POLICIES = ("dp", "cal_dp", "fp", "cal_fp")  # the policies with an auxiliary object head
+
+
+def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainConfig:
+    """The cpu preset's auxiliary object loss where it applies: off, with a note, for policies
+    without the head and for stores without the simulator's object poses (real recordings)."""
+    from dataclasses import replace
+
+    from anyview.data.store import has_object_state, open_store
+
+    w = cfg.policy.aux_object_weight
+    if w < 0:
+        raise BadConfigError(f"policy.aux_object_weight must be >= 0, got {w}")
+    if w == 0:
+        return cfg
+    why = None
+    if policy_name not in AUX_POLICIES:
+        why = f"it applies to {', '.join(AUX_POLICIES)}, not {policy_name}"
+    elif not has_object_state(open_store(dataset, check_values=False)):
+        why = f"{dataset} has no simulator object poses (data/object_state; a real recording or an older store)"
+    if why is None:
+        return cfg
+    if D.is_main():
+        print(f"note: policy.aux_object_weight={w:g} is off for this run: {why}", flush=True)
+    return replace(cfg, policy=replace(cfg.policy, aux_object_weight=0.0))
+
+
 def _data_meta(dataset: str | Path) -> dict:
     """What the evaluator checks against: the task, the camera setup and every scene seed of
     the store (validation episodes included; evaluation seeds must avoid them all)."""
@@ -528,8 +555,7 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
         raise BadConfigError(f"policy.privileged (the simulator's object poses in the state) is for {allowed}, not {policy_name}")
     if cfg.policy.encoder == "none" and policy_name not in PRIVILEGED_POLICIES:
         raise BadConfigError(f"policy.encoder=none (a state-only policy) is for {allowed}, not {policy_name}")
-    if cfg.policy.aux_object_weight < 0 or (cfg.policy.aux_object_weight > 0 and policy_name not in ("dp", "cal_dp", "fp", "cal_fp")):
-        raise BadConfigError(f"policy.aux_object_weight must be >= 0 and is for dp, cal_dp, fp and cal_fp, not {policy_name}")
+    cfg = _aux_for(cfg, policy_name, dataset)
     world, main = D.world_size(), D.is_main()
     local_batch_size(cfg.batch_size, world)
     # The ranks share the machine's cores: N processes of ``threads`` threads each would

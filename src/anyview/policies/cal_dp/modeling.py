@@ -71,7 +71,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
     def load_stage1(self, dp_state_dict: dict[str, Tensor]) -> None:
         """Take a trained DP's weights; the twin decoder restarts as a copy of U's decoder."""
         result = self.load_state_dict(dp_state_dict, strict=False)
-        own = ("cal_decoder.", "cal_gates.")
+        # The twin's parts are new here; so is an auxiliary object head the stage-1 DP trained without.
+        own = ("cal_decoder.", "cal_gates.", "aux_head.")
         missing = [k for k in result.missing_keys if not k.startswith(own)]
         if missing or result.unexpected_keys:
             raise BadConfigError(
