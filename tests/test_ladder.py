@@ -172,3 +172,17 @@ def test_aux_object_head_trains_and_off_means_no_head(small_store):
     assert losses[-1] < 0.5 * losses[0]
     plain = make_policy(PolicyConfig(**{**cfg.to_dict(), "aux_object_weight": 0.0, "down_dims": (16, 32)}), ds.normalizer)
     assert plain.aux_head is None and not any(k.startswith("aux_head") for k in plain.state_dict())
+
+
+def test_preset_aux_loss_is_off_where_it_cannot_apply(small_store, capsys):
+    from anyview.train import TrainConfig, _aux_for, apply_overrides, load_preset
+
+    cfg = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), []))
+    assert cfg.policy.aux_object_weight > 0  # the recipe
+    assert _aux_for(cfg, "dp", small_store).policy.aux_object_weight == cfg.policy.aux_object_weight
+    assert _aux_for(cfg, "bct", small_store).policy.aux_object_weight == 0.0
+    state_only = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["policy.encoder=none"]))
+    assert _aux_for(state_only, "dp", small_store).policy.aux_object_weight == 0.0
+    assert capsys.readouterr().out.count("note: policy.aux_object_weight") == 2
+    with pytest.raises(BadConfigError, match=">= 0"):
+        _aux_for(TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["policy.aux_object_weight=-1"])), "dp", small_store)

@@ -450,6 +450,8 @@ def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainCo
     why = None
     if policy_name not in AUX_POLICIES:
         why = f"it applies to {', '.join(AUX_POLICIES)}, not {policy_name}"
+    elif cfg.policy.encoder == "none":
+        why = "the policy has no image encoder (encoder=none)"
     elif not has_object_state(open_store(dataset, check_values=False)):
         why = f"{dataset} has no simulator object poses (data/object_state; a real recording or an older store)"
     if why is None:
