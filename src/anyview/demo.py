@@ -24,9 +24,10 @@ def _minutes(s: float) -> str:
     return f"{s / 60:.1f} min"
 
 
-def plan_minutes(episodes: int, steps: int, eval_episodes: int, steps_per_s: float = 3.0) -> dict:
+def plan_minutes(episodes: int, steps: int, eval_episodes: int, steps_per_s: float = 6.0) -> dict:
     """A time estimate for the announcement: generation runs at ~2 episodes/s with 2 workers,
-    training at ~3-4 steps/s on 2 cores (measured for this recipe), an evaluation episode ~1.5 s."""
+    training at 5-7.5 steps/s on 2 quiet cores (measured for this recipe; 3 when the machine is
+    shared), an evaluation episode ~1.5 s."""
     return {
         "generate": episodes * 0.5 + 10,
         "train": steps / steps_per_s + 20,
@@ -37,8 +38,8 @@ def plan_minutes(episodes: int, steps: int, eval_episodes: int, steps_per_s: flo
 def run_demo(
     out: str | Path = "outputs/demo",
     task: str = "pick_cube",
-    episodes: int = 100,
-    steps: int = 2500,
+    episodes: int = 200,
+    steps: int = 5000,
     eval_episodes: int = 20,
     videos: int = 4,
     workers: int = 2,
