@@ -170,10 +170,11 @@ def test_torchrun_cli_run(store, tmp_path):
     if (run / "tb").exists():  # tensorboard installed: rank 0's one event file
         assert len(list((run / "tb").glob("events.out.tfevents.*"))) == 1
     pol = load_policy(run)
+    n = pol.config.n_obs  # the cpu preset's
     obs = {
-        "rgb": torch.zeros(1, 8, 3, 32, 32, dtype=torch.uint8),
-        "depth": torch.ones(1, 8, 1, 32, 32),
-        "state": torch.tensor(pol.normalizer.lo["state"]).repeat(1, 8, 1),
+        "rgb": torch.zeros(1, n, 3, 32, 32, dtype=torch.uint8),
+        "depth": torch.ones(1, n, 1, 32, 32),
+        "state": torch.tensor(pol.normalizer.lo["state"]).repeat(1, n, 1),
         "calib": torch.zeros(1, 7),
     }
     assert torch.isfinite(pol.predict_action(obs, generator=torch.Generator().manual_seed(0))).all()

@@ -170,6 +170,9 @@ def test_aux_object_head_trains_and_off_means_no_head(small_store):
     assert policy.aux_head is not None
     losses = fit_one_batch(policy, batch, steps=30, lr=3e-3)
     assert losses[-1] < 0.5 * losses[0]
+    import copy
+
+    copy.deepcopy(policy)  # the EMA copies a trained model: no graph may be left on it
     plain = make_policy(PolicyConfig(**{**cfg.to_dict(), "aux_object_weight": 0.0, "down_dims": (16, 32)}), ds.normalizer)
     assert plain.aux_head is None and not any(k.startswith("aux_head") for k in plain.state_dict())
 

@@ -277,8 +277,14 @@ class ObsEncoder(nn.Module):
         self.out_dim: int = self.n_images * int(rgbd_encoder.out_dim) + self.n_obs * int(state_mlp.out_dim)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.encode(batch)[0]
+
+    def encode(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The condition vector and the newest frame's image features [B, rgbd] (None without an
+        image encoder), for an auxiliary head. Returned, not kept on the module: a stored
+        non-leaf tensor would break deep copies of the model (the EMA's)."""
         if self.rgbd_encoder is None:
-            return self._state_only(batch["state"])
+            return self._state_only(batch["state"]), None
         rgb, depth, state = batch["rgb"], batch["depth"], batch["state"]
         b, t = rgb.shape[:2]
         if t != self.n_obs or depth.shape[:2] != (b, t) or state.shape[:2] != (b, t):
@@ -288,13 +294,11 @@ class ObsEncoder(nn.Module):
             )
         if self.n_images == t:
             img = self.rgbd_encoder(*self.images(batch)).view(b, t, -1)
-            self.newest_image_features = img[:, -1]  # for an auxiliary head (see DiffusionPolicy)
             st = self.state_mlp(state.float()).view(b, t, -1)
-            return torch.cat([img, st], dim=-1).flatten(1)  # per-frame [image, state], as before
+            return torch.cat([img, st], dim=-1).flatten(1), img[:, -1]  # per-frame [image, state], as before
         img = self.rgbd_encoder(*self.images(batch)).view(b, -1)
-        self.newest_image_features = img[:, -self.rgbd_encoder.out_dim :]
         st = self.state_mlp(state.float()).view(b, -1)
-        return torch.cat([img, st], dim=-1)
+        return torch.cat([img, st], dim=-1), img[:, -self.rgbd_encoder.out_dim :]
 
     def _state_only(self, state: torch.Tensor) -> torch.Tensor:
         b, t = state.shape[:2]

@@ -109,12 +109,15 @@ class DiffusionPolicy(Policy):
     def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         """``generator`` (optional) fixes noise and timesteps, e.g. to overfit one batch in tests."""
         batch = self._inputs(batch, True, generator)
-        cond = self.obs_encoder(batch)
+        if self.aux_head is not None:
+            cond, image_features = self.obs_encoder.encode(batch)
+        else:
+            cond = self.obs_encoder(batch)
         context = self._context(batch, generator, training=True)
         cache = self._film_cache(cond)
         loss = self.objective.loss(lambda x, t: self._net(x, t, cond, context, cache), batch["action"].float(), generator)
         if self.aux_head is not None:  # sim-only: the image features must say where the object is
-            pred = self.aux_head(self.obs_encoder.newest_image_features)
+            pred = self.aux_head(image_features)
             loss = loss + self.config.aux_object_weight * F.mse_loss(pred, batch["object_cam"].float())
         return loss
 
