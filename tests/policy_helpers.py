@@ -4,6 +4,20 @@ import numpy as np
 import torch
 
 from anyview.data.dataset import Normalizer
+from anyview.policies.base import PolicyConfig
+
+# The policy tests' tiny diffusion-policy size: 2 observation frames of 32 px, 8-step chunks.
+TINY_N_OBS, TINY_HORIZON, TINY_SIZE = 2, 8, 32
+TINY_DIFFUSION = PolicyConfig(
+    n_obs=TINY_N_OBS,
+    horizon=TINY_HORIZON,
+    image_size=TINY_SIZE,
+    encoder_dim=32,
+    state_embed_dim=16,
+    down_dims=(16, 32, 64),
+    diffusion_step_embed_dim=16,
+    num_inference_steps=4,
+)
 
 
 def tiny_normalizer() -> Normalizer:

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from policy_helpers import fit_one_batch, predict, tiny_normalizer
+from policy_helpers import TINY_DIFFUSION, TINY_HORIZON, TINY_N_OBS, TINY_SIZE, fit_one_batch, predict, tiny_normalizer
 
 from anyview import geometry as geo
 from anyview.data.background import remove_background
@@ -31,20 +31,9 @@ from anyview.sim.tasks.lift_cube import CUBE_HALF
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-B, N_OBS, HORIZON, SIZE = 4, 2, 8, 32
+B, N_OBS, HORIZON, SIZE = 4, TINY_N_OBS, TINY_HORIZON, TINY_SIZE
 LO, HI = [0.3, -0.3, TABLE_TOP_Z], [0.8, 0.3, 0.25]
-BASE = PolicyConfig(
-    policy="pm_dp",
-    n_obs=N_OBS,
-    horizon=HORIZON,
-    image_size=SIZE,
-    encoder_dim=32,
-    state_embed_dim=16,
-    down_dims=(16, 32, 64),
-    diffusion_step_embed_dim=16,
-    num_inference_steps=4,
-    extra={"pm_box_lo": LO, "pm_box_hi": HI},
-)
+BASE = replace(TINY_DIFFUSION, policy="pm_dp", extra={"pm_box_lo": LO, "pm_box_hi": HI})
 
 
 def build(seed: int = 0, normalizer: Normalizer | None = None, extra: dict | None = None, **kw):

@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import pytest
 import torch
-from policy_helpers import predict, tiny_normalizer
+from policy_helpers import TINY_DIFFUSION, TINY_HORIZON, TINY_N_OBS, TINY_SIZE, predict, tiny_normalizer
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
@@ -15,17 +15,8 @@ from anyview.policies import DIFFUSION_POLICIES, PolicyConfig, make_policy
 from anyview.policies.cal_dp.modeling import CalibrationDiffusionPolicy
 from anyview.policies.dp.modeling import DiffusionPolicy
 
-B, N_OBS, HORIZON, SIZE = 4, 2, 8, 32
-BASE = PolicyConfig(
-    n_obs=N_OBS,
-    horizon=HORIZON,
-    image_size=SIZE,
-    encoder_dim=32,
-    state_embed_dim=16,
-    down_dims=(16, 32, 64),
-    diffusion_step_embed_dim=16,
-    num_inference_steps=4,
-)
+B, N_OBS, HORIZON, SIZE = 4, TINY_N_OBS, TINY_HORIZON, TINY_SIZE
+BASE = TINY_DIFFUSION
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")

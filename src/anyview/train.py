@@ -29,7 +29,7 @@ import math
 import os
 import random
 import re
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -438,8 +438,6 @@ AUX_POLICIES = ("dp", "cal_dp", "fp", "cal_fp")  # the policies with an auxiliar
 def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainConfig:
     """The cpu preset's auxiliary object loss where it applies: off, with a note, for policies
     without the head and for stores without the simulator's object poses (real recordings)."""
-    from dataclasses import replace
-
     from anyview.data.store import has_object_state, open_store
 
     w = cfg.policy.aux_object_weight
@@ -477,23 +475,26 @@ def _data_meta(dataset: str | Path) -> dict:
     }
 
 
+def _task_workspace(task: str | None, what: str, lo_key: str, hi_key: str):
+    """The registered workspace box of the store's task, which fills ``what``'s unset box."""
+    from anyview.sim.tasks import TASKS
+
+    if task not in TASKS:
+        raise BadConfigError(
+            f"{what}: the store's task {task!r} has no registered workspace; "
+            f"set {lo_key}=[x,y,z] and {hi_key}=[x,y,z] (robot base frame, metres)"
+        )
+    return TASKS[task].workspace
+
+
 def _with_background_box(cfg: TrainConfig, policy_name: str, task: str | None) -> TrainConfig:
     """``cfg`` with the background-removal box set to the store's task workspace where it is
     unset (so the checkpoint alone carries it to evaluation), checked as the policy will check it."""
-    from dataclasses import replace
-
     from anyview.data.background import check_config
 
     p = cfg.policy
     if p.background_removal != "none" and (p.bg_box_lo is None or p.bg_box_hi is None):
-        from anyview.sim.tasks import TASKS
-
-        if task not in TASKS:
-            raise BadConfigError(
-                f"background removal: the store's task {task!r} has no registered workspace; "
-                "set policy.bg_box_lo=[x,y,z] and policy.bg_box_hi=[x,y,z] (robot base frame, metres)"
-            )
-        ws = TASKS[task].workspace
+        ws = _task_workspace(task, "background removal", "policy.bg_box_lo", "policy.bg_box_hi")
         p = replace(p, bg_box_lo=list(p.bg_box_lo or ws.lo), bg_box_hi=list(p.bg_box_hi or ws.hi))
         cfg = replace(cfg, policy=p)
     check_config(replace(p, policy=policy_name))
@@ -505,19 +506,10 @@ def _with_point_map_box(cfg: TrainConfig, policy_name: str, task: str | None) ->
     the store's task workspace where it is unset, so the checkpoint alone carries it."""
     if policy_name != "pm_dp":
         return cfg
-    from dataclasses import replace
-
     p = cfg.policy
     extra = dict(p.extra or {})
     if extra.get("pm_box_lo") is None or extra.get("pm_box_hi") is None:
-        from anyview.sim.tasks import TASKS
-
-        if task not in TASKS:
-            raise BadConfigError(
-                f"pm_dp: the store's task {task!r} has no registered workspace; set "
-                "policy.extra.pm_box_lo=[x,y,z] and policy.extra.pm_box_hi=[x,y,z] (robot base frame, metres)"
-            )
-        ws = TASKS[task].workspace
+        ws = _task_workspace(task, "pm_dp", "policy.extra.pm_box_lo", "policy.extra.pm_box_hi")
         for key, v in (("pm_box_lo", ws.lo), ("pm_box_hi", ws.hi)):
             if extra.get(key) is None:
                 extra[key] = [float(x) for x in v]
@@ -580,9 +572,7 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
         raise TrainingError(f"--init {init} is a {init_ck['policy_config']['policy']} checkpoint; {policy_name} needs a trained {base_name}")
     ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"))  # STN: canonical frames
     if cfg.policy.privileged:  # state = 9-D robot state + the store's K object-pose values
-        from dataclasses import replace
-
-        cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
+            cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
     normalizer: Normalizer = ds.normalizer
     cfg = _with_background_box(cfg, policy_name, ds.task)
     cfg = _with_point_map_box(cfg, policy_name, ds.task)

@@ -127,8 +127,10 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.rgb = np.asarray(root["data/rgb"][:][sel])
         self.depth = np.asarray(root["data/depth"][:][sel])
         self.state = np.asarray(root["data/state"][:][sel], np.float32)
+        # Read once for both of its uses: the privileged state and the auxiliary target.
+        objects = np.asarray(root["data/object_state"][:][sel], np.float32) if privileged or object_target else None
         if self.privileged:  # [N, 9] robot state + [N, K] object poses
-            self.state = np.concatenate([self.state, np.asarray(root["data/object_state"][:][sel], np.float32)], axis=1)
+            self.state = np.concatenate([self.state, objects], axis=1)
         self.action = np.asarray(root["data/action"][:][sel], np.float32)
         if self.canonical:
             self.canonical_rgb = np.asarray(root["data/canonical_rgb"][:][sel])
@@ -144,7 +146,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
             # The first task object's position in each frame's camera frame, in decimetres (a 1 cm
             # error costs 0.01, the scale of the diffusion loss): what the image itself shows.
             ext = np.asarray(root["meta/extrinsics"][:], np.float64)[episodes][self.frame_episode]  # [N,4,4]
-            p = np.asarray(root["data/object_state"][:][sel], np.float64)[:, :3]
+            p = objects[:, :3].astype(np.float64)
             self.object_cam = (10.0 * (np.einsum("nij,nj->ni", ext[:, :3, :3], p) + ext[:, :3, 3])).astype(np.float32)
         self.normalizer = normalizer or Normalizer.fit({"state": self.state, "action": self.action})
         self.state_n = self.normalizer.normalize("state", self.state)

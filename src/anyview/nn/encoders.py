@@ -285,20 +285,10 @@ class ObsEncoder(nn.Module):
         non-leaf tensor would break deep copies of the model (the EMA's)."""
         if self.rgbd_encoder is None:
             return self._state_only(batch["state"]), None
-        rgb, depth, state = batch["rgb"], batch["depth"], batch["state"]
-        b, t = rgb.shape[:2]
-        if t != self.n_obs or depth.shape[:2] != (b, t) or state.shape[:2] != (b, t):
-            raise ValueError(
-                f"expected {self.n_obs} observation frames, got rgb {tuple(rgb.shape)}, "
-                f"depth {tuple(depth.shape)}, state {tuple(state.shape)}"
-            )
-        if self.n_images == t:
-            img = self.rgbd_encoder(*self.images(batch)).view(b, t, -1)
-            st = self.state_mlp(state.float()).view(b, t, -1)
-            return torch.cat([img, st], dim=-1).flatten(1), img[:, -1]  # per-frame [image, state], as before
-        img = self.rgbd_encoder(*self.images(batch)).view(b, -1)
-        st = self.state_mlp(state.float()).view(b, -1)
-        return torch.cat([img, st], dim=-1), img[:, -self.rgbd_encoder.out_dim :]
+        b, t = check_history(batch, self.n_obs)
+        img = self.rgbd_encoder(*self.images(batch))
+        cond = join_features(img, self.state_mlp(batch["state"].float()), b, t, self.n_images)
+        return cond, img.view(b, self.n_images, -1)[:, -1]
 
     def _state_only(self, state: torch.Tensor) -> torch.Tensor:
         b, t = state.shape[:2]
@@ -309,6 +299,27 @@ class ObsEncoder(nn.Module):
     def images(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """What the RGB-D encoder gets: see :func:`newest_frames`."""
         return newest_frames(batch, self.n_images, self.background)
+
+
+def check_history(batch: dict[str, torch.Tensor], n_obs: int) -> tuple[int, int]:
+    """(B, T) of a batch's observation history, refused unless rgb, depth and state all hold
+    ``n_obs`` frames of the same B samples."""
+    rgb, depth, state = batch["rgb"], batch["depth"], batch["state"]
+    b, t = rgb.shape[:2]
+    if t != n_obs or depth.shape[:2] != (b, t) or state.shape[:2] != (b, t):
+        raise ValueError(
+            f"expected {n_obs} observation frames, got rgb {tuple(rgb.shape)}, "
+            f"depth {tuple(depth.shape)}, state {tuple(state.shape)}"
+        )
+    return b, t
+
+
+def join_features(img: torch.Tensor, st: torch.Tensor, b: int, t: int, n_images: int) -> torch.Tensor:
+    """The global condition from image features [B*n_images, D] and state features [B*T, S]:
+    per-frame [image, state] when every frame has an image, else all images then all states."""
+    if n_images == t:
+        return torch.cat([img.view(b, t, -1), st.view(b, t, -1)], dim=-1).flatten(1)
+    return torch.cat([img.view(b, -1), st.view(b, -1)], dim=-1)
 
 
 def newest_frames(

@@ -34,7 +34,17 @@ from anyview.data.background import BackgroundRemoval
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError
 from anyview.geometry import depth_to_base_points
-from anyview.nn.encoders import _RGB_MEAN, _RGB_STD, CropAugment, ResNet18GN, SmallCNN, StateMLP, newest_frames
+from anyview.nn.encoders import (
+    _RGB_MEAN,
+    _RGB_STD,
+    CropAugment,
+    ResNet18GN,
+    SmallCNN,
+    StateMLP,
+    check_history,
+    join_features,
+    newest_frames,
+)
 from anyview.nn.unet1d import ConditionalUnet1D
 from anyview.policies.base import PolicyConfig
 from anyview.policies.dp.modeling import DiffusionPolicy, make_objective
@@ -240,13 +250,7 @@ class PointMapObsEncoder(nn.Module):
         self.out_dim = self.n_images * frame_encoder.out_dim + self.n_obs * int(state_mlp.out_dim)
 
     def forward(self, batch: dict[str, Tensor]) -> Tensor:
-        rgb, depth, state = batch["rgb"], batch["depth"], batch["state"]
-        b, t = rgb.shape[:2]
-        if t != self.n_obs or depth.shape[:2] != (b, t) or state.shape[:2] != (b, t):
-            raise ValueError(
-                f"expected {self.n_obs} observation frames, got rgb {tuple(rgb.shape)}, "
-                f"depth {tuple(depth.shape)}, state {tuple(state.shape)}"
-            )
+        b, t = check_history(batch, self.n_obs)
         k = self.n_images
         frames_rgb, frames_depth = newest_frames(batch, k, self.background)
         intr = batch["intrinsics"].repeat_interleave(k, dim=0)
@@ -255,10 +259,7 @@ class PointMapObsEncoder(nn.Module):
         if origin is not None:
             origin = origin.float().repeat_interleave(k, dim=0)
         img = self.frame_encoder(frames_rgb, frames_depth, intr, calib, origin)
-        st = self.state_mlp(state.float())
-        if k == t:
-            return torch.cat([img.view(b, t, -1), st.view(b, t, -1)], dim=-1).flatten(1)
-        return torch.cat([img.view(b, -1), st.view(b, -1)], dim=-1)
+        return join_features(img, self.state_mlp(batch["state"].float()), b, t, k)
 
 
 def make_point_map_encoder(config: PolicyConfig, settings: PointMapSettings) -> PointMapObsEncoder:
