@@ -152,6 +152,34 @@ def test_object_target_is_the_cube_in_the_camera_frame(small_store):
     # It is where the image shows the cube: it projects through the intrinsics onto the cube's pixel.
     uv, z = geo.project_base_points(cube[None].astype(np.float64), ext, root["meta/intrinsics"][0])
     assert z[0] == pytest.approx(item["object_cam"][2].item() / 10.0, abs=1e-4)
+    # The base-frame target is the same point before the extrinsics.
+    np.testing.assert_allclose(item["object_base"].numpy() / 10.0, cube, atol=1e-6)
+
+
+def test_aux_object_frame_picks_the_target_and_pm_dp_predicts_in_the_base_frame(small_store):
+    from policy_helpers import fit_one_batch
+
+    from anyview.data.dataset import FreeViewDataset
+    from anyview.data.store import open_store
+    from anyview.policies import make_policy
+    from anyview.policies.base import PolicyConfig
+
+    small = dict(n_obs=2, n_obs_images=2, horizon=4, image_size=32, down_dims=(16, 32), encoder_dim=32,
+                 state_embed_dim=16, diffusion_step_embed_dim=16, aux_object_weight=1.0)  # fmt: skip
+    ds = FreeViewDataset(small_store, n_obs=2, horizon=4, object_target=True)
+    assert make_policy(PolicyConfig(**small), ds.normalizer).aux_key == "object_cam"  # auto: DP sees the camera frame
+    assert make_policy(PolicyConfig(**small, aux_object_frame="base"), ds.normalizer).aux_key == "object_base"
+    with pytest.raises(BadConfigError, match="aux_object_frame"):
+        make_policy(PolicyConfig(**small, aux_object_frame="world"), ds.normalizer)
+    ws = open_store(small_store).attrs
+    assert ws.get("task") == "pick_cube"
+    box = {"pm_box_lo": [0.3, -0.3, -0.12], "pm_box_hi": [0.8, 0.3, 0.25]}
+    torch.manual_seed(0)
+    pm = make_policy(PolicyConfig(**small, policy="pm_dp", extra=box), ds.normalizer)
+    assert pm.aux_key == "object_base" and pm.aux_head is not None  # auto: pm_dp's features are base-frame points
+    batch = {k: torch.stack([ds[i][k] for i in range(16)]) for k in ds[0]}
+    losses = fit_one_batch(pm, batch, steps=30, lr=3e-3)
+    assert losses[-1] < 0.5 * losses[0]
 
 
 def test_aux_object_head_trains_and_off_means_no_head(small_store):
@@ -184,6 +212,7 @@ def test_preset_aux_loss_is_off_where_it_cannot_apply(small_store, capsys):
     assert cfg.policy.aux_object_weight > 0  # the recipe
     assert _aux_for(cfg, "dp", small_store).policy.aux_object_weight == cfg.policy.aux_object_weight
     assert _aux_for(cfg, "bct", small_store).policy.aux_object_weight == 0.0
+    assert _aux_for(cfg, "pm_dp", small_store).policy.aux_object_weight == cfg.policy.aux_object_weight
     state_only = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["policy.encoder=none"]))
     assert _aux_for(state_only, "dp", small_store).policy.aux_object_weight == 0.0
     assert capsys.readouterr().out.count("note: policy.aux_object_weight") == 2

@@ -141,13 +141,14 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.ep_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         self.ep_end = self.ep_start + lengths
         self.frame_episode = np.repeat(np.arange(len(episodes)), lengths)
-        self.object_cam = None
+        self.object_cam = self.object_base = None
         if object_target:
             # The first task object's position in each frame's camera frame, in decimetres (a 1 cm
             # error costs 0.01, the scale of the diffusion loss): what the image itself shows.
             ext = np.asarray(root["meta/extrinsics"][:], np.float64)[episodes][self.frame_episode]  # [N,4,4]
             p = objects[:, :3].astype(np.float64)
             self.object_cam = (10.0 * (np.einsum("nij,nj->ni", ext[:, :3, :3], p) + ext[:, :3, 3])).astype(np.float32)
+            self.object_base = (10.0 * p).astype(np.float32)  # the same point in the base frame
         self.normalizer = normalizer or Normalizer.fit({"state": self.state, "action": self.action})
         self.state_n = self.normalizer.normalize("state", self.state)
         self.action_n = self.normalizer.normalize("action", self.action)
@@ -174,6 +175,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
         }
         if self.object_cam is not None:  # the newest frame's (auxiliary target, sim only)
             item["object_cam"] = torch.from_numpy(self.object_cam[obs[-1]])
+            item["object_base"] = torch.from_numpy(self.object_base[obs[-1]])
         if self.canonical:
             item["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 3, 1, 2)))
             item["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, None] / 1000.0)

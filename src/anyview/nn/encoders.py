@@ -276,6 +276,11 @@ class ObsEncoder(nn.Module):
         self.frame_dim: int = int(rgbd_encoder.out_dim + state_mlp.out_dim)
         self.out_dim: int = self.n_images * int(rgbd_encoder.out_dim) + self.n_obs * int(state_mlp.out_dim)
 
+    @property
+    def image_feature_dim(self) -> int | None:
+        """The width of one frame's image features (None without an image encoder)."""
+        return None if self.rgbd_encoder is None else int(self.rgbd_encoder.out_dim)
+
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return self.encode(batch)[0]
 

@@ -104,6 +104,10 @@ class PolicyConfig:
     # extrinsics), its MSE weighted by this beside the action loss. It asks the image encoder to
     # localise the object, which the action loss alone may leave to the state history.
     aux_object_weight: float = 0.0
+    # The frame that head predicts in: camera (what the image itself shows), base (the robot base
+    # frame: what the actions need; from free views an image-frame encoder must infer the camera
+    # for it), or auto: base for pm_dp, whose features already live in the base frame, else camera.
+    aux_object_frame: str = "auto"
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:

@@ -78,13 +78,22 @@ class DiffusionPolicy(Policy):
             n_groups=config.n_groups,
         )
         self.aux_head: nn.Linear | None = None
+        self.aux_key = "object_" + ("cam" if self._aux_frame(config) == "camera" else "base")
         if config.aux_object_weight > 0:
-            enc = getattr(self.obs_encoder, "rgbd_encoder", None)
-            if enc is None:
+            dim = getattr(self.obs_encoder, "image_feature_dim", None)
+            if dim is None:
                 raise BadConfigError("policy.aux_object_weight needs an image encoder (not encoder=none)")
-            self.aux_head = nn.Linear(enc.out_dim, 3)
+            self.aux_head = nn.Linear(dim, 3)
 
     # --- hooks the calibration and point-map variants override ---------------------------------
+
+    AUX_AUTO_FRAME = "camera"  # the auxiliary head's frame under aux_object_frame=auto
+
+    def _aux_frame(self, config: PolicyConfig) -> str:
+        frame = config.aux_object_frame
+        if frame not in ("auto", "camera", "base"):
+            raise BadConfigError(f"policy.aux_object_frame must be auto, camera or base, got {frame!r}")
+        return self.AUX_AUTO_FRAME if frame == "auto" else frame
 
     def _make_obs_encoder(self, config: PolicyConfig) -> nn.Module:
         return make_obs_encoder(config)
@@ -118,7 +127,7 @@ class DiffusionPolicy(Policy):
         loss = self.objective.loss(lambda x, t: self._net(x, t, cond, context, cache), batch["action"].float(), generator)
         if self.aux_head is not None:  # sim-only: the image features must say where the object is
             pred = self.aux_head(image_features)
-            loss = loss + self.config.aux_object_weight * F.mse_loss(pred, batch["object_cam"].float())
+            loss = loss + self.config.aux_object_weight * F.mse_loss(pred, batch[self.aux_key].float())
         return loss
 
     @torch.no_grad()

@@ -249,7 +249,15 @@ class PointMapObsEncoder(nn.Module):
         self.n_obs, self.n_images = int(n_obs), int(n_images)
         self.out_dim = self.n_images * frame_encoder.out_dim + self.n_obs * int(state_mlp.out_dim)
 
+    @property
+    def image_feature_dim(self) -> int:
+        return int(self.frame_encoder.out_dim)
+
     def forward(self, batch: dict[str, Tensor]) -> Tensor:
+        return self.encode(batch)[0]
+
+    def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """The condition vector and the newest frame's features [B, frame] (for the auxiliary head)."""
         b, t = check_history(batch, self.n_obs)
         k = self.n_images
         frames_rgb, frames_depth = newest_frames(batch, k, self.background)
@@ -259,7 +267,8 @@ class PointMapObsEncoder(nn.Module):
         if origin is not None:
             origin = origin.float().repeat_interleave(k, dim=0)
         img = self.frame_encoder(frames_rgb, frames_depth, intr, calib, origin)
-        return join_features(img, self.state_mlp(batch["state"].float()), b, t, k)
+        cond = join_features(img, self.state_mlp(batch["state"].float()), b, t, k)
+        return cond, img.view(b, k, -1)[:, -1]
 
 
 def make_point_map_encoder(config: PolicyConfig, settings: PointMapSettings) -> PointMapObsEncoder:
@@ -285,10 +294,12 @@ class PointMapDiffusionPolicy(DiffusionPolicy):
     """DP with the point-map observation encoder; the UNet, objective and sampling are DP's."""
 
     def __init__(self, config: PolicyConfig, normalizer: Normalizer | None = None) -> None:
-        if getattr(config, "aux_object_weight", 0.0):
-            raise BadConfigError("policy.aux_object_weight (an auxiliary head on DP's RGB-D features) is not for pm_dp")
         self.settings = PointMapSettings.from_config(config)
         super().__init__(config, normalizer)
+
+    # Its features are base-frame points already: the auxiliary head asks one keypoint to sit on
+    # the object, which is where the actions go, whatever the camera.
+    AUX_AUTO_FRAME = "base"
 
     def _make_obs_encoder(self, config: PolicyConfig) -> nn.Module:
         return make_point_map_encoder(config, self.settings)
