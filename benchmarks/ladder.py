@@ -5,6 +5,7 @@ published with their eval_info.json files.
     python benchmarks/ladder.py --task pick_cube --rung 0    # DP on privileged state (sim only)
     python benchmarks/ladder.py --task pick_cube --rung 1    # DP from one fixed camera
     python benchmarks/ladder.py --task pick_cube --rung 2    # DP and Cal. DP from free views
+    python benchmarks/ladder.py --task pick_cube --rung 2 --methods pm_dp   # the point-map policy
 
 Rung 0 gives DP the task objects' poses (``policy.privileged=true``, no image encoder): it
 proves actions, chunking, normalisation and the controller. Rung 1 trains DP from images of
@@ -146,6 +147,9 @@ def main(argv=None) -> None:
     ap.add_argument("--eval-episodes", type=int, default=50, help="closed-loop episodes from seed 100000 (default: 50)")
     ap.add_argument("--image-size", type=int, default=64, help="store image size (default: 64)")
     ap.add_argument("--calib-noise", type=float, default=0.1, help="rung 2: Cal. DP's extra evaluation with this noise (default: 0.1)")
+    ap.add_argument("--methods", default="dp,cal_dp",
+                    help="rung 2: comma-separated methods among dp, cal_dp (trains dp first: its stage 1) and pm_dp "
+                    "(the point-map policy; also evaluated with --calib-noise) (default: dp,cal_dp)")  # fmt: skip
     ap.add_argument("--tag", default="", help="suffix of the run names: a variant beside the recipe")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="training override for this variant (repeatable), e.g. policy.crop=null")
@@ -168,14 +172,26 @@ def main(argv=None) -> None:
         train(run, "dp", data, a.steps, a.overrides, log)
         jobs.append((run, "dp (fixed camera)", [("eval", [])]))
     else:
+        methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+        bad = sorted(set(methods) - {"dp", "cal_dp", "pm_dp"})
+        if bad or not methods:
+            ap.error(f"--methods takes dp, cal_dp, pm_dp; got {a.methods!r}")
         data = store(out, a.task, "default", a.episodes, a.image_size, log)
-        dp = out / a.task / f"rung2_dp{sfx}"
-        train(dp, "dp", data, a.steps, a.overrides, log)
-        jobs.append((dp, "dp", [("eval", [])]))
-        cal = out / a.task / f"rung2_cal_dp{sfx}"
-        train(cal, "cal_dp", data, a.steps, a.overrides, log, init=dp, stage2_steps=a.stage2_steps)
         noise = f"eval_noise{a.calib_noise:g}"
-        jobs.append((cal, "cal_dp", [("eval", []), (noise, ["--calib-noise", str(a.calib_noise)])]))
+        with_noise = [("eval", []), (noise, ["--calib-noise", str(a.calib_noise)])]
+        dp = out / a.task / f"rung2_dp{sfx}"
+        if "dp" in methods or "cal_dp" in methods:  # Cal. DP's stage 1 is this DP
+            train(dp, "dp", data, a.steps, a.overrides, log)
+        if "dp" in methods:
+            jobs.append((dp, "dp", [("eval", [])]))
+        if "cal_dp" in methods:
+            cal = out / a.task / f"rung2_cal_dp{sfx}"
+            train(cal, "cal_dp", data, a.steps, a.overrides, log, init=dp, stage2_steps=a.stage2_steps)
+            jobs.append((cal, "cal_dp", with_noise))
+        if "pm_dp" in methods:  # it uses the calibration geometrically: noise must cost it success
+            pm = out / a.task / f"rung2_pm_dp{sfx}"
+            train(pm, "pm_dp", data, a.steps, a.overrides, log)
+            jobs.append((pm, "pm_dp", with_noise))
     rows = []
     for run, method, evals in jobs:
         infos = {name: evaluate(run, a.task, name, a.eval_episodes, log, extra) for name, extra in evals}
