@@ -164,7 +164,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         n_views=args.n_views, calib_noise=args.calib_noise, view_space=args.view_space,
         n_action_steps=args.n_action_steps, workers=args.workers, videos=args.videos, image_size=args.image_size,
         use_ema=not args.no_ema, sampler=args.sampler, inference_steps=args.inference_steps,
-        estimator=_estimator(args),
+        estimator=args.estimator if args.server else _estimator(args),
+        server=args.server, token_file=args.token_file, calib=args.calib,
     )  # fmt: skip
     info = evaluate(cfg, args.out)
     a = info["aggregated"]
@@ -303,8 +304,12 @@ def build_parser() -> argparse.ArgumentParser:
         "Results are identical for any --workers. Background removal (`anyview train --background-removal`) "
         "is part of the checkpoint: evaluation applies the checkpoint's setting, there is no flag for it here.",
     )
-    s.add_argument("--checkpoint", required=True, help="a checkpoint (.pt) or run folder from `anyview train`; "
-                   "or `expert` / `random`: the scripted expert or random targets, as references")  # fmt: skip
+    s.add_argument("--checkpoint", help="a checkpoint (.pt) or run folder from `anyview train`; "
+                   "or `expert` / `random`: the scripted expert or random targets, as references (or use --server)")  # fmt: skip
+    s.add_argument("--server", metavar="ws://HOST:PORT", help="instead of --checkpoint: evaluate the policy served by "
+                   "`anyview serve` there, the simulator acting as the robot (one session per worker; the same actions "
+                   "as in-process on the same device)")  # fmt: skip
+    s.add_argument("--token-file", help="with --server: the file holding the server's token")
     s.add_argument("--task", required=True, help="task name (must be the task the checkpoint was trained on)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--episodes", type=int, default=50, help="number of episodes (default: 50, as the paper)")
@@ -403,6 +408,34 @@ def build_parser() -> argparse.ArgumentParser:
                    "(for a cluster scheduler), and run nothing")  # fmt: skip
     s.add_argument("--report-only", action="store_true", help="rewrite results.md/csv/plots from what is done")
     s.set_defaults(func=_lazy("anyview.benchmark"))
+
+    s = sub.add_parser(
+        "serve",
+        help="serve a trained policy to robots over a websocket",
+        description="Load a checkpoint once and serve it over a websocket (msgpack messages: hello, reset, infer, "
+        "close; see docs/real_robot.md). Every connection is its own session with its own observation history, "
+        "action queue, random stream and calibration. Binds to 127.0.0.1 unless --host says otherwise; with "
+        "--token-file a connection without the token is refused in the handshake. Stop with Ctrl-C.",
+    )
+    s.add_argument("--checkpoint", required=True, help="a checkpoint (.pt) or run folder from `anyview train`")
+    s.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1, this machine only; "
+                   "0.0.0.0 for every interface, then use --token-file)")  # fmt: skip
+    s.add_argument("--port", type=int, default=8000, help="TCP port (default: 8000; 0 picks a free one, printed at start)")
+    s.add_argument("--token-file", help="file holding a secret token (one word, >= 16 characters); clients must send "
+                   "it as `Authorization: Bearer <token>`")  # fmt: skip
+    s.add_argument("--estimator", help="a calibration-estimator run (`anyview train --policy calib_est`) for sessions "
+                   "that reset with calib 'estimated'")  # fmt: skip
+    s.add_argument("--device", default="auto", help="torch device of the policy: auto (cuda if present, default), cpu, cuda, cuda:N")
+    s.add_argument("--threads", type=int, default=1, help="torch CPU threads of the model (default: 1, as `anyview eval`: "
+                   "the same actions bit for bit)")  # fmt: skip
+    s.add_argument("--n-action-steps", type=int, default=8, help="actions of each chunk executed before predicting "
+                   "again; a reset may ask for another (default: 8)")  # fmt: skip
+    s.add_argument("--max-message-bytes", type=int, help="larger messages get an error reply, frames over 4x this "
+                   "close the connection (default: 4x the largest valid infer, at least 1 MiB)")  # fmt: skip
+    s.add_argument("--max-sessions", type=int, default=32, help="connections served at once; more are refused (default: 32)")
+    s.add_argument("--no-ema", action="store_true", help="serve the raw weights instead of the EMA weights")
+    s.add_argument("--quiet", action="store_true", help="log warnings only (default: every session opened and closed)")
+    s.set_defaults(func=_lazy("anyview.serve.server"))
 
     for name, help_text in NOT_YET.items():
         s = sub.add_parser(name, help=f"{help_text} (not implemented yet)", description=f"{help_text} (not implemented yet)")

@@ -178,6 +178,26 @@ def calib_to_pose(calib: ArrayLike) -> Array:
     return make_pose(quat_to_mat(c[..., 3:]), c[..., :3])
 
 
+def check_camera_pose(extrinsics: ArrayLike | None, calib: ArrayLike | None, tol: float = 1e-4) -> None:
+    """Raise ``ValueError`` naming what is wrong with a camera's calibration: ``extrinsics``
+    (T_cam_from_base, 4x4) that is not a rigid transform, a ``calib`` (7) whose quaternion is not
+    of unit norm (to 1e-3), or the two describing different poses (to ``tol``, metres and rotation
+    entries). Either may be None. Nothing is normalised here: callers that store the pose decide
+    that, and a server that must reproduce an evaluation bit for bit keeps the values as given."""
+    if extrinsics is not None:
+        ext = np.asarray(extrinsics, dtype=np.float64)
+        r = ext[:3, :3]
+        rigid = np.allclose(ext[3], [0, 0, 0, 1], atol=1e-6) and np.allclose(r.T @ r, np.eye(3), atol=1e-3)
+        if not rigid or np.linalg.det(r) <= 0:
+            raise ValueError("'extrinsics' is not a rigid transform (rotation + translation, last row 0 0 0 1)")
+    if calib is not None:
+        cal = np.asarray(calib, dtype=np.float64)
+        if abs(np.linalg.norm(cal[3:]) - 1.0) > 1e-3:
+            raise ValueError(f"'calib' quaternion (entries 3-6) has norm {np.linalg.norm(cal[3:]):.4g}, not 1")
+        if extrinsics is not None and not np.allclose(calib_to_pose(cal), ext, atol=tol):
+            raise ValueError("'calib' and 'extrinsics' describe different poses")
+
+
 # ---------------------------------------------------------------- cameras
 
 

@@ -185,19 +185,13 @@ def read_calibration(path: Path) -> Calibration:
     cal = _matrix(path, d, "calib", (7,))
     if ext is None and cal is None:
         _fail(path, "no 'extrinsics' (4x4 T_cam_from_base) or 'calib' (7-vector) entry")
-    if ext is not None:
-        r = ext[:3, :3]
-        rigid = np.allclose(ext[3], [0, 0, 0, 1], atol=1e-6) and np.allclose(r.T @ r, np.eye(3), atol=1e-3)
-        if not rigid or np.linalg.det(r) <= 0:
-            _fail(path, "'extrinsics' is not a rigid transform (rotation + translation, last row 0 0 0 1)")
+    try:
+        geo.check_camera_pose(ext, cal, tol=POSE_TOL)
+    except ValueError as e:
+        _fail(path, str(e))
     if cal is not None:
-        if abs(np.linalg.norm(cal[3:]) - 1.0) > 1e-3:
-            _fail(path, f"'calib' quaternion (entries 3-6) has norm {np.linalg.norm(cal[3:]):.4g}, not 1")
         cal = np.concatenate([cal[:3], geo.quat_normalize(cal[3:])])
-        from_cal = geo.calib_to_pose(cal)
-        if ext is not None and not np.allclose(from_cal, ext, atol=POSE_TOL):
-            _fail(path, "'calib' and 'extrinsics' describe different poses")
-        ext = from_cal if ext is None else ext
+        ext = geo.calib_to_pose(cal) if ext is None else ext
     else:
         cal = geo.pose_to_calib(ext)
     size = None

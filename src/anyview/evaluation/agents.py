@@ -18,6 +18,7 @@ through this same loop (the expert must succeed, a random policy must not).
 
 from __future__ import annotations
 
+import time
 from collections import deque
 
 import numpy as np
@@ -35,7 +36,8 @@ def history_batch(history: list[dict], calib: np.ndarray, device: str | torch.de
     """Batch-of-one tensors of an observation history, in the layout policies train on:
     rgb uint8 [1,n,3,H,W], depth metres [1,n,1,H,W], state [1,n,9] (un-normalised; [1,n,9+K]
     for a privileged policy, see :func:`privileged_obs`),
-    calib [1,7] (what the policy is told), intrinsics [1,4], extrinsics [1,4,4]."""
+    calib [1,7] (what the policy is told), intrinsics [1,4], extrinsics [1,4,4] (when the
+    observation has them: no policy reads them, and a served session told "estimated" has none)."""
     last = history[-1]
     out = {"state": torch.from_numpy(np.stack([o["state"] for o in history]).astype(np.float32))[None]}
     if "rgb" in last:
@@ -44,7 +46,8 @@ def history_batch(history: list[dict], calib: np.ndarray, device: str | torch.de
         out["depth"] = torch.from_numpy(np.stack([o["depth"] for o in history]).astype(np.float32)[:, None] / 1000.0)[None]
     out["calib"] = torch.from_numpy(np.asarray(calib, np.float32))[None]
     out["intrinsics"] = torch.from_numpy(np.asarray(last["intrinsics"], np.float32))[None]
-    out["extrinsics"] = torch.from_numpy(np.asarray(last["extrinsics"], np.float32))[None]
+    if "extrinsics" in last:
+        out["extrinsics"] = torch.from_numpy(np.asarray(last["extrinsics"], np.float32))[None]
     return {k: v.to(device) for k, v in out.items()}
 
 
@@ -83,6 +86,7 @@ class ChunkAgent:
         self.calib_noise = float(calib_noise)
         self.device = device
         self.plan: np.ndarray | None = None  # the last predicted chunk [horizon, 9], base frame
+        self.predict_s: float | None = None  # seconds of the last act()'s prediction; None: it popped the queue
         # policy.privileged: the object poses join the state before it goes into the history.
         self.privileged = is_privileged(policy)
         self.state_dim = getattr(policy.config, "state_dim", None) if self.privileged else None
@@ -118,16 +122,15 @@ class ChunkAgent:
         # in ``obs`` is read only to score the estimate.
         batch = history_batch([obs], np.zeros(7), self.device)
         batch.pop("calib")
-        batch.pop("extrinsics")
+        batch.pop("extrinsics", None)
         c, r = self.estimator.estimate(batch)
         self.estimate = self.running.add(c[0].double().cpu().numpy(), r[0].double().cpu().numpy())
-        self.estimate_errors.append(calib_errors(self.estimate, np.asarray(obs["calib"], np.float64)))
+        if "calib" in obs:  # a served robot session has no true calibration to score against
+            self.estimate_errors.append(calib_errors(self.estimate, np.asarray(obs["calib"], np.float64)))
 
     def episode_extras(self) -> dict:
         """Per-episode fields for eval_info.json: the estimate's error when it was first used and at the end."""
-        if self.estimator is None or not self.estimate_errors:
-            return {}
-        return {"calib_estimate_error": {"first": self.estimate_errors[0], "last": self.estimate_errors[-1]}}
+        return estimate_extras(self.estimate_errors if self.estimator is not None else [])
 
     def act(self, obs: dict) -> np.ndarray:
         seen = privileged_obs(obs, self.state_dim) if self.privileged else obs
@@ -137,14 +140,70 @@ class ChunkAgent:
             self.history.append(seen)
         if self.estimator is not None:
             self._update_estimate(obs)  # the estimator sees the plain 9-D state
+        self.predict_s = None
         if not self.queue:
+            t0 = time.perf_counter()
             batch = history_batch(list(self.history), self.told_calib(obs), self.device)
             chunk = self.policy.predict_action(batch, generator=self.generator)[0].detach().cpu().numpy().astype(np.float64)
+            self.predict_s = time.perf_counter() - t0
             if not np.all(np.isfinite(chunk)):
                 raise FloatingPointError("the policy predicted a non-finite action")
             self.plan = chunk
             self.queue.extend(chunk[: self.n_action_steps])
         return self.queue.popleft()
+
+
+def estimate_extras(errors: list[dict]) -> dict:
+    """eval_info.json's per-episode calibration-estimate errors (first and last frame)."""
+    if not errors:
+        return {}
+    return {"calib_estimate_error": {"first": errors[0], "last": errors[-1]}}
+
+
+class ServedAgent:
+    """The agent of ``anyview eval --server``: the simulator plays the robot of a served policy.
+
+    An episode is one ``reset`` of the server's session (the episode's seed, calibration and
+    calibration noise) and one ``infer`` per control step. The session runs a :class:`ChunkAgent`
+    on the server, so the actions are the in-process evaluator's, bit for bit, when the server runs
+    on the same device and thread count. A connection dropped mid-episode would restart the
+    history, so it fails the evaluation instead of silently changing its result."""
+
+    def __init__(self, client, n_action_steps: int, calib_noise: float = 0.0, estimated: bool = False) -> None:
+        self.client = client
+        self.n_action_steps = int(n_action_steps)
+        self.calib_noise = float(calib_noise)
+        self.estimated = estimated
+        self.privileged = "object_state" in client.hello["observations"]
+        self.plan: np.ndarray | None = None
+
+    def reset(self, seed: int, env=None) -> None:
+        self.seed, self.started, self.plan = int(seed), False, None
+        self.estimate_errors: list[dict] = []
+
+    def act(self, obs: dict) -> np.ndarray:
+        if not self.started:  # the camera is known from the first frame on (fixed for the episode)
+            cam = {"calib": "estimated"} if self.estimated else {"calib": obs["calib"], "extrinsics": obs["extrinsics"]}
+            self.client.reset(intrinsics=obs["intrinsics"], seed=self.seed, n_action_steps=self.n_action_steps,
+                              calib_noise=self.calib_noise or None, **cam)  # fmt: skip
+        step = self.client.infer(obs["state"], obs.get("rgb"), obs.get("depth"), obs["object_state"] if self.privileged else None)
+        if step.reconnected and self.started:
+            from anyview.client import ServerUnavailable
+
+            raise ServerUnavailable(f"the connection to {self.client.url} dropped mid-episode (seed {self.seed}); the served history restarted")
+        self.started = True
+        self.plan = step.chunk
+        if step.calib_estimate is not None:
+            from anyview.policies.calib_est.modeling import calib_errors
+
+            self.estimate_errors.append(calib_errors(step.calib_estimate, np.asarray(obs["calib"], np.float64)))
+        return step.action
+
+    def episode_extras(self) -> dict:
+        return estimate_extras(self.estimate_errors)
+
+    def close(self) -> None:
+        self.client.close()
 
 
 class ExpertPolicy:

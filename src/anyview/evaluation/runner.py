@@ -5,7 +5,9 @@ camera, sampling noise, calibration noise) and every process runs torch on one t
 ``eval_info.json`` is the same for any number of workers (timings aside).
 
 ``checkpoint`` may also name a reference agent: ``expert`` (the task's scripted expert, which
-checks the loop itself) or ``random`` (random targets in the workspace: the floor).
+checks the loop itself) or ``random`` (random targets in the workspace: the floor). With
+``server`` (``anyview eval --server ws://HOST:PORT``) the simulator drives a policy served by
+``anyview serve`` instead, as a robot would: one connection (one session) per worker.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ REFERENCE_AGENTS = ("expert", "random")
 
 @dataclass
 class EvalConfig:
-    checkpoint: str
+    checkpoint: str | None  # None with ``server``
     task: str
     episodes: int = 50
     seed: int = 100_000
@@ -45,18 +47,31 @@ class EvalConfig:
     sampler: str | None = None  # ddim | ddpm | euler: replaces the policy's sampler (None: as trained)
     inference_steps: int | None = None  # DDIM / Euler steps (None: as trained; DDPM always uses all)
     estimator: str | None = None  # a calib_est run: the policy is told its estimate, not the true calibration
+    server: str | None = None  # ws://HOST:PORT of `anyview serve`: evaluate the served policy
+    token_file: str | None = None  # the server's --token-file
+    calib: str = "exact"  # exact | estimated; with ``server``, estimated uses the server's --estimator
     extra: dict = field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------- agent building
 def _describe(cfg: EvalConfig) -> dict:
     """What the checkpoint is and what it was trained on, checked before anything runs."""
+    if cfg.server is not None:
+        return describe_server(cfg.server, cfg.token_file)
+    if cfg.checkpoint is None:
+        raise BadConfigError("evaluate what? pass --checkpoint (a run or .pt, expert, random) or --server ws://HOST:PORT")
     if cfg.checkpoint in REFERENCE_AGENTS:
         return {"policy": cfg.checkpoint, "n_obs": 2, "horizon": 8 if cfg.checkpoint == "random" else 1,
                 "image_size": cfg.image_size or 64, "data": {}, "checkpoint_file": None}  # fmt: skip
+    return describe_checkpoint(cfg.checkpoint)
+
+
+def describe_checkpoint(checkpoint: str) -> dict:
+    """A trained checkpoint's policy, shape and training data (read without building the policy;
+    `anyview serve` reports the same in its hello)."""
     from anyview.train import load_checkpoint
 
-    ck = load_checkpoint(cfg.checkpoint)
+    ck = load_checkpoint(checkpoint)
     pc = ck.get("policy_config") or {}
     return {"policy": pc.get("policy"), "n_obs": pc.get("n_obs", 8), "horizon": pc.get("horizon", 8),
             "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
@@ -64,9 +79,31 @@ def _describe(cfg: EvalConfig) -> dict:
             "privileged": bool(pc.get("privileged", False))}  # fmt: skip
 
 
+def describe_server(url: str, token_file: str | None = None) -> dict:
+    """:func:`describe_checkpoint`'s fields from a server's hello."""
+    from anyview.client import PolicyClient
+
+    client = PolicyClient(url, token_file=token_file, retries=1)
+    try:
+        h = client.hello
+    finally:
+        client.close()
+    data = {k: v for k, v in (("task", h.get("task")), ("view_space", h.get("view_space")), ("seeds", h.get("train_seeds"))) if v}
+    return {"policy": h["policy"], "n_obs": h["n_obs"], "horizon": h["horizon"], "image_size": h["image_size"],
+            "data": data, "step": h.get("train_step"), "background_removal": h.get("background_removal", "none"),
+            "privileged": bool(h.get("privileged")), "checkpoint_file": h.get("checkpoint"),
+            "estimated_available": bool(h["calibration"]["estimated"])}  # fmt: skip
+
+
 def _make_agent(cfg: EvalConfig, desc: dict):
     from anyview.evaluation.agents import ChunkAgent, ExpertPolicy, RandomPolicy
 
+    if cfg.server is not None:
+        from anyview.client import PolicyClient
+        from anyview.evaluation.agents import ServedAgent
+
+        client = PolicyClient(cfg.server, token_file=cfg.token_file)
+        return ServedAgent(client, cfg.n_action_steps, cfg.calib_noise, estimated=cfg.calib == "estimated")
     if cfg.checkpoint == "expert":
         policy = ExpertPolicy()
     elif cfg.checkpoint == "random":
@@ -83,9 +120,27 @@ def _make_agent(cfg: EvalConfig, desc: dict):
     return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise, estimator=estimator)
 
 
+def _validate_server(cfg: EvalConfig, desc: dict) -> None:
+    """What a served policy's evaluation cannot change: the server's settings."""
+    if cfg.checkpoint is not None:
+        raise BadConfigError("--checkpoint and --server exclude each other: the server loaded its checkpoint")
+    fixed = [name for name, v in (("--sampler", cfg.sampler), ("--inference-steps", cfg.inference_steps),
+                                  ("--estimator", cfg.estimator), ("--no-ema", not cfg.use_ema)) if v]  # fmt: skip
+    if fixed:
+        raise BadConfigError(f"{', '.join(fixed)}: set by `anyview serve`, not with --server")
+    if cfg.calib == "estimated" and not desc["estimated_available"]:
+        raise BadConfigError(f"--calib estimated: the server at {cfg.server} has no estimator (start it with --estimator RUN)")
+
+
 def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
     from anyview.sim.tasks import TASKS, make_task
 
+    if cfg.server is not None:
+        _validate_server(cfg, desc)
+    elif cfg.calib == "estimated" and cfg.estimator is None:
+        raise BadConfigError("--calib estimated needs --estimator RUN (a run of `anyview train --policy calib_est`)")
+    if cfg.calib not in ("exact", "estimated"):
+        raise UnknownNameError("calibration source", cfg.calib, ("exact", "estimated"))
     if cfg.task not in TASKS:
         raise UnknownNameError("task", cfg.task, TASKS)
     if cfg.protocol not in PROTOCOLS:
@@ -174,6 +229,8 @@ def _results(cfg: EvalConfig, desc: dict, view_space: str, specs: list[EpisodeSp
             torch.set_num_threads(threads)
             if "env" in _W:
                 _W.pop("env").close()
+            if hasattr(_W.get("agent"), "close"):
+                _W["agent"].close()
             _W.clear()
         return
     ctx = mp.get_context("spawn")  # fresh GL contexts per process
@@ -220,7 +277,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         sheet = str(contact_sheet([(recorded[i], rows[i]) for i in sorted(recorded)], out / "contact_sheet.png"))
     info = {
         "task": cfg.task,
-        "checkpoint": str(cfg.checkpoint),
+        "checkpoint": str(cfg.checkpoint) if cfg.server is None else desc.get("checkpoint_file"),
+        "server": cfg.server,  # None: evaluated in-process
         "policy": desc["policy"],
         "train_step": desc.get("step"),
         "protocol": cfg.protocol,
@@ -230,7 +288,7 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "n_action_steps": cfg.n_action_steps,
         "sampler": cfg.sampler,  # None: the policy's trained setting
         "inference_steps": cfg.inference_steps,
-        "calib_source": "estimated" if cfg.estimator else "exact",
+        "calib_source": "estimated" if cfg.estimator or cfg.calib == "estimated" else "exact",
         "background_removal": desc.get("background_removal", "none"),  # the checkpoint's setting
         "privileged": desc.get("privileged", False),  # sim-only object poses in the policy's state
         "estimator": cfg.estimator,
