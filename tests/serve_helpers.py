@@ -28,16 +28,12 @@ def save_tiny_checkpoint(path: Path, policy: str = "cal_dp", data: dict | None =
     from policy_helpers import TINY_DIFFUSION, tiny_normalizer
 
     from anyview.policies import make_policy
+    from anyview.train import export_checkpoint
 
     torch.manual_seed(0)
     extra = {"est_width": 8, "est_keypoints": 8, "est_hidden": 32} if policy == "calib_est" else {}
     cfg = dataclasses.replace(TINY_DIFFUSION, policy=policy, extra=extra)
-    norm = tiny_normalizer()
-    model = make_policy(cfg, norm).eval()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"policy_config": cfg.to_dict(), "normalizer": norm.to_json(), "model": model.state_dict(),
-                "ema": None, "step": 0, "data": data or {}}, path)  # fmt: skip
-    return path
+    return export_checkpoint(make_policy(cfg, tiny_normalizer()).eval(), path, data)
 
 
 @contextlib.contextmanager

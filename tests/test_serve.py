@@ -135,6 +135,25 @@ def test_served_episode_gives_the_in_process_actions(served, tmp_path):
     assert info["per_episode"] == [row_local] and info["server"] == served["url"] and info["policy"] == "cal_dp"
 
 
+def test_eval_server_refusals(served, tmp_path):
+    from anyview.errors import AnyviewError
+    from anyview.evaluation import EvalConfig, evaluate
+
+    kw = dict(episodes=1, seed=5000, workers=1, server=served["url"], token_file=served["token"])
+    with pytest.raises(AnyviewError, match="--sampler: set by `anyview serve`"):
+        evaluate(EvalConfig(None, "lift_cube", sampler="ddpm", **kw), tmp_path / "a", progress=False)
+    with pytest.raises(AnyviewError, match="trained on task 'lift_cube', not 'pick_cube'"):
+        evaluate(EvalConfig(None, "pick_cube", **kw), tmp_path / "b", progress=False)
+    with pytest.raises(AnyviewError, match="overlap the training store's scene seeds"):
+        evaluate(EvalConfig(None, "lift_cube", **{**kw, "seed": 0}), tmp_path / "c", progress=False)
+    with pytest.raises(ServerUnavailable, match="cannot reach ws://127.0.0.1:9"):
+        evaluate(EvalConfig(None, "lift_cube", **{**kw, "server": "ws://127.0.0.1:9"}), tmp_path / "d", progress=False)
+    r = subprocess.run([sys.executable, "-m", "anyview", "eval", "--task", "lift_cube", "--out", str(tmp_path / "e")],
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "--checkpoint" in r.stderr and "--server" in r.stderr
+    assert not any((tmp_path / x).exists() for x in "abcde")
+
+
 def test_estimated_calibration_matches_in_process(served):
     fs = frames(11, 3)
     with client(served) as c:
@@ -171,6 +190,7 @@ def bad_messages(f: dict) -> list[tuple[object, str]]:
         (pack(_infer(f, state=f["state"].astype(np.int32))), "state must be float32/float64 [9], got int32"),
         (pack(_infer(f, state=nan_state)), "state contains NaN or inf"),
         (pack(_infer(f, state=["a"] * 9)), "state must be"),
+        (pack(_reset(calib=None, extrinsics=[[1, 0, 0, 0], [0, 1, 0]])), "not a regular array of numbers"),
         (pack(_infer(f, rgb=f["rgb"].astype(np.float32))), "rgb must be uint8 [32, 32, 3]"),
         (pack(_infer(f, rgb=np.zeros((64, 64, 3), np.uint8))), "got uint8 [64, 64, 3]"),
         (pack(_infer(f, depth=f["depth"].astype(np.float32) / 1000)), "depth must be uint16 [32, 32] in millimetres"),

@@ -151,6 +151,15 @@ def load_checkpoint(path: str | Path) -> dict:
         raise TrainingError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
 
 
+def export_checkpoint(policy, path: str | Path, data: dict | None = None, step: int = 0) -> Path:
+    """Save a policy built outside `anyview train` (an untrained one, for a test or a latency
+    benchmark) in the layout :func:`load_policy` reads: config, normaliser, weights, no EMA."""
+    path = Path(path)
+    save_checkpoint(path, {"policy_config": policy.config.to_dict(), "normalizer": policy.normalizer.to_json(),
+                           "model": policy.state_dict(), "ema": None, "step": step, "data": data or {}})  # fmt: skip
+    return path
+
+
 def _rng_state(device: torch.device | None = None) -> dict:
     s = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
     if device is not None and device.type == "cuda":  # noise drawn on a GPU comes from its own RNG

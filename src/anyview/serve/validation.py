@@ -85,10 +85,14 @@ def _array(msg: dict, key: str, shape: tuple[int, ...], dtypes: tuple, what: str
     v = msg[key]
     floats = dtypes == _FLOAT
     if isinstance(v, list) and floats:
-        flat = np.asarray(v, dtype=object).ravel() if v else np.zeros(0)
-        if not all(type(x) in (int, float) for x in flat):
-            raise ProtocolError(f"{key} must be {what}, got a list with non-numbers")
-        v = np.asarray(v, dtype=np.float64)
+        try:
+            flat = np.asarray(v, dtype=object).ravel() if v else np.zeros(0)
+            ok = all(type(x) in (int, float) for x in flat)
+            v = np.asarray(v, dtype=np.float64) if ok else None
+        except (ValueError, TypeError, OverflowError):  # ragged nesting, huge ints
+            ok = False
+        if not ok:
+            raise ProtocolError(f"{key} must be {what}, got a list that is not a regular array of numbers")
     if not isinstance(v, np.ndarray) or v.dtype.type not in dtypes or v.shape != shape:
         raise ProtocolError(f"{key} must be {what}, got {_describe(v)}")
     if floats and not np.all(np.isfinite(v)):
