@@ -53,7 +53,7 @@ class ServedPolicy:
             "privileged": bool(self.spec.object_state_dim), "background_removal": d.get("background_removal", "none"),
             "calibration": {"required": True, "estimated": self.estimator is not None},
             "action": {"shape": [self.horizon, 9], "frame": "robot base", "layout": "x y z qw qx qy qz g_left g_right (absolute targets)"},
-            "fps": 10, "device": self.device,
+            "fps": data.get("fps", 10), "device": self.device,  # the control rate it was trained at
         }  # fmt: skip
 
 
