@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install demo test test-all bench clean
+.PHONY: install demo test test-all bench clean lerobot-env test-lerobot
 
 # torch goes in first, pinned to the CPU wheel a CPU machine carries (unpinned, pip would
 # fetch a multi-GB CUDA build); a torch already in .venv (e.g. a CUDA build) is kept.
@@ -29,6 +29,28 @@ test: $(STAMP)
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# LeRobot 0.4.4, the newest release for Python 3.11, in a venv of its own: its pins (torch<2.11,
+# torchvision<0.26) clash with ours. Only the `lerobot` tests use it (tests/test_lerobot.py: an
+# export loaded by LeRobotDataset itself). PyPI's torch 2.10 is a CUDA build (~8 GB with its
+# libraries) that also runs on a CPU; LEROBOT_TORCH_INDEX=<a CPU wheel index> brings the small
+# CPU build instead. torchcodec, LeRobot's default video decoder, loads FFmpeg's shared
+# libraries (Debian: apt-get install ffmpeg); without them the test decodes with its pyav backend.
+LEROBOT_VENV := .venv-lerobot
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed-stamp
+LEROBOT_TORCH_INDEX ?=
+
+$(LEROBOT_STAMP):
+	$(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(if $(LEROBOT_TORCH_INDEX),$(LEROBOT_VENV)/bin/python -m pip install --quiet --index-url $(LEROBOT_TORCH_INDEX) torch==2.10.0 torchvision==0.25.0)
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet lerobot==0.4.4
+	touch $(LEROBOT_STAMP)
+
+lerobot-env: $(LEROBOT_STAMP)
+
+test-lerobot: $(STAMP) $(LEROBOT_STAMP)
+	$(BIN)/python -m pytest -q -m lerobot tests/test_lerobot.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/sim_speed.py --out outputs/bench/sim_speed.json

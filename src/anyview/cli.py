@@ -185,6 +185,12 @@ def _estimator(args: argparse.Namespace) -> str | None:
     return args.estimator
 
 
+def cmd_import(args: argparse.Namespace) -> int:
+    if args.format != "lerobot" and (args.camera or args.calibration or args.policy):
+        raise AnyviewError("--camera, --calibration and --policy are for --format lerobot")
+    return _lazy("anyview.data.lerobot_import" if args.format == "lerobot" else "anyview.data.importer")(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from anyview.demo import run_demo
 
@@ -375,18 +381,49 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser(
         "import",
-        help="turn recorded real-robot episodes into a dataset store",
+        help="turn recorded real-robot episodes (or a LeRobot dataset) into a dataset store",
         description="Convert a folder of recorded episodes (RGB frames, 16-bit depth PNGs in mm, 9-D states and "
         "actions, a calibration JSON from `anyview calibrate`; layout in docs/real_robot.md) into a store of "
-        "SPEC section 4. Every malformed input stops with one line naming the file; nothing is written then.",
+        "SPEC section 4. --format lerobot: a LeRobotDataset v3.0 folder instead (docs/lerobot.md). Every "
+        "malformed input stops with one line naming the file; nothing is written then.",
     )
-    s.add_argument("src", help="the recordings folder")
-    s.add_argument("--format", default="folder", choices=("folder",), help="input layout (default: folder)")
+    s.add_argument("src", help="the recordings folder, or the LeRobot dataset folder")
+    s.add_argument("--format", default="folder", choices=("folder", "lerobot"),
+                   help="input layout: folder (default) or lerobot (LeRobotDataset v3.0)")  # fmt: skip
     s.add_argument("--out", required=True, help="output store, a path ending in .zarr")
-    s.add_argument("--task", help="task name stored with the data (default: the folder's meta.json, else 'real')")
+    s.add_argument("--task", help="task name stored with the data (default: the folder's meta.json, else 'real'; "
+                   "lerobot: the exported store's task, else 'real')")  # fmt: skip
     s.add_argument("--image-size", type=int, help="centre-crop to square and resize to this size, adjusting the "
                    "intrinsics (default: keep the recorded size, which must be square)")  # fmt: skip
-    s.set_defaults(func=_lazy("anyview.data.importer"))
+    s.add_argument("--camera", help="lerobot: which observation.images.<camera> to import (default: the only one)")
+    s.add_argument("--calibration", help="lerobot: a calibration JSON (`anyview calibrate`) for every episode, "
+                   "instead of the dataset's camera/<camera>/ columns")  # fmt: skip
+    s.add_argument("--policy", help="lerobot: the policy the store is for; a dataset without depth or calibration is "
+                   "refused only if it needs them (default: refused if any policy does)")  # fmt: skip
+    s.set_defaults(func=cmd_import)
+
+    s = sub.add_parser(
+        "export",
+        help="write a store as a LeRobotDataset v3.0 folder (calibration kept), or as a recordings folder",
+        description="Write every episode of a store as a LeRobotDataset v3.0 folder that LeRobot loads with "
+        "LeRobotDataset(repo_id, root=OUT): RGB as MP4 video, depth as uint16 millimetres, state and action, and each "
+        "episode's calibration, extrinsics and intrinsics (per episode in meta/episodes and per frame). The videos "
+        "are decoded again and compared with the store before OUT gets its name; their PSNR is printed. "
+        "docs/lerobot.md describes the layout.",
+    )
+    s.add_argument("dataset", help="a .zarr store")
+    s.add_argument("--format", default="lerobot", choices=("lerobot", "folder"), help="lerobot (default): "
+                   "LeRobotDataset v3.0; folder: the recordings layout `anyview import` reads (docs/real_robot.md)")  # fmt: skip
+    s.add_argument("--out", required=True, help="output folder (must not exist)")
+    s.add_argument("--repo-id", help="lerobot: the dataset's name for LeRobotDataset(repo_id, ...) and the Hub "
+                   "(default: anyview/<store name>)")  # fmt: skip
+    s.add_argument("--vcodec", default="libsvtav1", choices=("libsvtav1", "h264"), help="lerobot: RGB video codec "
+                   "(default: libsvtav1, AV1 as LeRobot records)")  # fmt: skip
+    s.add_argument("--pix-fmt", default="yuv420p", choices=("yuv420p", "yuv444p"), help="lerobot: pixel format; "
+                   "yuv444p (with --vcodec h264) keeps full colour resolution, which small images need (default: yuv420p)")  # fmt: skip
+    s.add_argument("--crf", type=int, default=30, help="lerobot: constant rate factor, lower = closer to the store and "
+                   "larger files (default: 30, as LeRobot)")  # fmt: skip
+    s.set_defaults(func=_lazy("anyview.data.lerobot_export"))
 
     s = sub.add_parser(
         "benchmark",
