@@ -54,6 +54,17 @@ def exported(store, tmp_path_factory):
     return out, export_lerobot(store, out, repo_id="anyview/test", progress=False)
 
 
+@pytest.fixture(scope="module")
+def rolled(store, tmp_path_factory):
+    """An export whose size limits are bytes, not MB: every file holds about one episode."""
+    from anyview.data import lerobot_export
+
+    out = tmp_path_factory.mktemp("lr") / "rolled"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(lerobot_export, "MB", 1)
+        return out, export_lerobot(store, out, repo_id="anyview/test", progress=False)
+
+
 # ---------------------------------------------------------------- the files, against the v3.0 schema
 
 
@@ -203,6 +214,30 @@ def test_stats_json_has_lerobots_shapes_and_the_stores_numbers(exported, store):
     np.testing.assert_allclose(st["std"], state.std(0), rtol=1e-5, atol=1e-9)
     np.testing.assert_array_equal(np.float32(st["min"]), state.min(0).astype(np.float32))
     assert stats["index"]["max"] == [n - 1] and stats["episode_index"]["max"] == [2]
+
+
+def test_files_roll_over_and_episodes_point_into_them(rolled, store, tmp_path):
+    out, _ = rolled
+    files = sorted(str(p.relative_to(out)) for p in out.rglob("*.parquet") if "meta/episodes" not in str(p))
+    assert files == [f"data/chunk-000/file-00{i}.parquet" for i in range(3)] + ["meta/tasks.parquet"]
+    assert len(list(out.glob("meta/episodes/chunk-000/file-*.parquet"))) == 3
+    videos = sorted(out.glob(f"videos/observation.images.{CAM}/chunk-000/file-*.mp4"))
+    assert len(videos) >= 2  # the encoder holds back a few frames, so the first file may take two episodes
+    key = f"observation.images.{CAM}"
+    rows = [r for p in sorted(out.glob("meta/episodes/*/*.parquet")) for r in pq.read_table(p).to_pylist()]
+    for r in rows:
+        e = r["episode_index"]
+        data = pq.read_table(out / f"data/chunk-000/file-{r['data/file_index']:03d}.parquet")
+        assert set(data.column("episode_index").to_pylist()) == {e}
+        assert r["meta/episodes/file_index"] == e
+        video = out / f"videos/{key}/chunk-000/file-{r[f'videos/{key}/file_index']:03d}.mp4"
+        assert video.exists() and r[f"videos/{key}/from_timestamp"] >= 0
+    firsts = [r for r in rows if r[f"videos/{key}/from_timestamp"] == 0]
+    assert len(firsts) == len(videos)  # every file starts with an episode at 0 s
+    back = tmp_path / "back.zarr"
+    import_lerobot(out, back, progress=False)
+    for k in ARRAYS:
+        np.testing.assert_array_equal(open_store(back)[k][:], open_store(store)[k][:], err_msg=k)
 
 
 # ---------------------------------------------------------------- the round trip
@@ -436,8 +471,9 @@ def run_client(*args) -> dict:
 
 
 @pytest.mark.lerobot
-def test_lerobot_loads_the_export_offline(exported, store, tmp_path):
-    out, summary = exported
+@pytest.mark.parametrize("which", ["exported", "rolled"])
+def test_lerobot_loads_the_export_offline(which, request, store, tmp_path):
+    out, summary = request.getfixturevalue(which)
     root = open_store(store)
     ends = root["meta/episode_ends"][:]
     starts = np.concatenate([[0], ends[:-1]])

@@ -108,7 +108,7 @@ class DataFiles:
 
     root: Path
     schema: pa.Schema
-    limit: int = lf.DATA_FILES_SIZE_IN_MB * MB
+    limit: int  # bytes
     slot: lf.FileSlot = field(default_factory=lf.FileSlot)
     _writer: pq.ParquetWriter | None = None
     _bytes: int = 0  # uncompressed: more than on disk, so files stay under the limit
@@ -140,7 +140,7 @@ class VideoFiles:
     size: tuple[int, int]
     fps: int
     codec: VideoCodec
-    limit: int = lf.VIDEO_FILES_SIZE_IN_MB * MB
+    limit: int  # bytes
     slot: lf.FileSlot = field(default_factory=lf.FileSlot)
     paths: list[Path] = field(default_factory=list)
     _writer: VideoWriter | None = None
@@ -169,7 +169,7 @@ class VideoFiles:
             self._writer = None
 
 
-def write_episodes(root: Path, rows: list[dict], limit: int = lf.DATA_FILES_SIZE_IN_MB * MB) -> None:
+def write_episodes(root: Path, rows: list[dict], limit: int) -> None:
     """meta/episodes/chunk-*/file-*.parquet, rolled over like the data files."""
     schema = pa.Table.from_pylist(rows[:1]).schema
     for i, name in enumerate(schema.names):  # the calibration columns stay float32, as stored
@@ -254,8 +254,12 @@ def export_lerobot(store: str | Path, out: str | Path, repo_id: str | None = Non
     # disable=None: no bar when stderr is not a terminal, so a refusal stays one line there.
     bar = tqdm(range(len(ends)), desc="export", unit="ep", disable=True if not progress else None)
     with bar, lf.staged(out, "exporting", NEVER) as tmp:
-        data = DataFiles(tmp, schema)
-        videos = {cam.name: VideoFiles(tmp, lf.image_key(cam.name), (h, w), fps, codec) for cam in cams}
+        # MB read at run time: a test makes it small to see files roll over.
+        data = DataFiles(tmp, schema, lf.DATA_FILES_SIZE_IN_MB * MB)
+        videos = {
+            cam.name: VideoFiles(tmp, lf.image_key(cam.name), (h, w), fps, codec, lf.VIDEO_FILES_SIZE_IN_MB * MB)
+            for cam in cams
+        }
         rows, ep_stats = [], []
         for e in bar:
             a, b = (int(ends[e - 1]) if e else 0), int(ends[e])
@@ -296,7 +300,7 @@ def export_lerobot(store: str | Path, out: str | Path, repo_id: str | None = Non
             v.close()
         bar.close()
 
-        write_episodes(tmp, rows)
+        write_episodes(tmp, rows, lf.DATA_FILES_SIZE_IN_MB * MB)
         write_tasks(tmp, [task])
         for cam in cams:
             features[lf.image_key(cam.name)]["info"] = video_info(videos[cam.name].paths[0])
