@@ -327,3 +327,12 @@ def test_train_two_steps_and_evaluate_one_episode(tmp_path):
                     tmp_path / "eval", progress=False)  # fmt: skip
     assert info["policy"] == "pm_dp" and info["aggregated"]["n_episodes"] == 1
     assert info["per_episode"][0]["steps"] >= 1
+    # The pictures: the point map of the first frame and a rollout with the keypoints drawn.
+    from anyview.policies.pm_dp.picture import main as picture
+
+    assert picture(["--checkpoint", str(tmp_path / "run"), "--seed", "100000", "--out", str(tmp_path / "pic")]) == 0
+    import imageio.v3 as iio
+
+    pm = iio.imread(tmp_path / "pic" / "point_map.png")
+    assert pm.ndim == 3 and pm.shape[1] > 2 * pm.shape[0]  # three tiles side by side
+    assert (tmp_path / "pic" / "keypoints.mp4").stat().st_size > 0 and (tmp_path / "pic" / "keypoints.png").exists()

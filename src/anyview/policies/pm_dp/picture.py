@@ -1,0 +1,131 @@
+"""Pictures of what pm_dp sees: one frame's point map, and its keypoints drawn into a rollout.
+
+    python -m anyview.policies.pm_dp.picture --checkpoint RUN --seed 100000 --out DIR
+
+writes ``DIR/point_map.png`` (the frame, its base-frame point map as colour — x red, y green,
+z blue, each scaled by the policy's workspace box — and the validity mask) and
+``DIR/keypoints.mp4`` + ``DIR/keypoints.png`` (a closed-loop episode from the seed's new
+camera: each of the 32 xyz keypoints of the newest frame projected back into the image in
+cyan, the auxiliary head's object estimate as a red cross when the policy has one, the
+predicted chunk as the evaluator's yellow-to-magenta path). The keypoints are 3-D points in
+the robot base frame; drawing them through the episode's calibration shows where in the
+scene each attention map sits.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from anyview import geometry as geo
+from anyview.evaluation.agents import ChunkAgent, history_batch
+from anyview.evaluation.video import annotate, draw_plan
+from anyview.gallery import save_png
+
+CYAN, RED = (0, 230, 255), (255, 40, 40)
+
+
+def point_map_image(policy, obs: dict) -> np.ndarray:
+    """[frame | point map as colour | validity], each upscaled to 256 px wide, uint8 HxWx3."""
+    from anyview.policies.pm_dp.modeling import point_map
+
+    enc = policy.obs_encoder.frame_encoder
+    batch = history_batch([obs], obs["calib"])
+    xyz, valid = point_map(batch["depth"][:, 0], batch["intrinsics"], batch["calib"])
+    lo, hi = enc.box_lo.view(1, 3, 1, 1), enc.box_hi.view(1, 3, 1, 1)
+    colour = ((xyz - lo) / (hi - lo)).clamp(0, 1).masked_fill(~valid, 0.0)[0].permute(1, 2, 0).numpy()
+    scale = max(1, 256 // obs["rgb"].shape[1])
+    up = lambda a: np.kron(a, np.ones((scale, scale, 1), a.dtype))  # noqa: E731
+    tiles = [
+        annotate(np.ascontiguousarray(up(obs["rgb"])), "rgb"),
+        annotate(np.ascontiguousarray(up((colour * 255).astype(np.uint8))), "xyz (base frame)"),
+        annotate(np.ascontiguousarray(up(np.repeat(valid[0].permute(1, 2, 0).numpy().astype(np.uint8) * 255, 3, 2))), "valid"),
+    ]
+    return np.hstack([np.pad(t, ((3, 3), (3, 3), (0, 0)), constant_values=0) for t in tiles])
+
+
+@torch.no_grad()
+def keypoints_and_estimate(policy, agent: ChunkAgent, obs: dict) -> tuple[np.ndarray, np.ndarray | None]:
+    """The newest frame's xyz keypoints [K,3] and the auxiliary head's object estimate [3] (or
+    None), in metres in the base frame, as the policy computes them (eval mode: centre crop)."""
+    enc = policy.obs_encoder.frame_encoder
+    batch = history_batch([obs], agent.told_calib(obs))
+    rgb, depth = batch["rgb"][:, -1], batch["depth"][:, -1]
+    kp = enc.keypoints(rgb, depth, batch["intrinsics"], batch["calib"])[0]
+    lo, hi = enc.box_lo, enc.box_hi
+    metres = (kp * (hi - lo) / 2 + (lo + hi) / 2).numpy() if not enc.relative else None
+    est = None
+    if policy.aux_head is not None and policy.aux_key == "object_base":
+        feats = enc(rgb, depth, batch["intrinsics"], batch["calib"])
+        est = policy.aux_head(feats)[0].numpy() / 10.0  # the head predicts decimetres
+    return (metres if metres is not None else np.zeros((0, 3))), est
+
+
+def draw_points(img: np.ndarray, points: np.ndarray, obs: dict, scale: int, colour, radius: int, cross: bool = False) -> None:
+    if len(points) == 0:
+        return
+    uv, z = geo.project_base_points(np.asarray(points, np.float64), obs["extrinsics"], obs["intrinsics"])
+    for (u, v), zz in zip(np.rint((uv + 0.5) * scale - 0.5).astype(int), z):
+        if zz <= 0:
+            continue
+        if cross:
+            cv2.drawMarker(img, (int(u), int(v)), colour, cv2.MARKER_CROSS, 4 * radius, 2, cv2.LINE_AA)
+        else:
+            cv2.circle(img, (int(u), int(v)), radius, colour, -1, cv2.LINE_AA)
+
+
+def rollout_frames(policy, task: str, seed: int, view_space: str | None, image_size: int) -> tuple[list[np.ndarray], bool, dict]:
+    from anyview.sim.env import FreeViewEnv
+
+    env = FreeViewEnv(task, image_size=image_size, **({"view_space": view_space} if view_space else {}))
+    agent = ChunkAgent(policy, policy.config.n_obs, 8)
+    obs, _ = env.reset(seed)
+    first = obs
+    agent.reset(seed, env)
+    scale = max(1, 256 // image_size)
+    frames, done, info, t = [], False, {"success": False}, 0
+    while not done:
+        kp, est = keypoints_and_estimate(policy, agent, obs)
+        action = agent.act(obs)
+        img = draw_plan(obs["rgb"], agent.plan, obs["extrinsics"], obs["intrinsics"], scale)
+        draw_points(img, kp, obs, scale, CYAN, max(2, scale // 2))
+        if est is not None:
+            draw_points(img, est[None], obs, scale, RED, max(2, scale // 2), cross=True)
+        frames.append(annotate(img, f"seed {seed} t={t}"))
+        obs, _, term, trunc, info = env.step(action)
+        done, t = term or trunc, t + 1
+    env.close() if hasattr(env, "close") else None
+    return frames, bool(info["success"]), first
+
+
+def main(argv: list[str] | None = None) -> int:
+    from anyview.data.view import write_video
+    from anyview.train import load_policy
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", required=True, help="a pm_dp run folder or checkpoint")
+    ap.add_argument("--task", default="pick_cube", help="task (default: pick_cube)")
+    ap.add_argument("--seed", type=int, default=100000, help="the episode's scene seed (default: 100000)")
+    ap.add_argument("--view-space", default=None, help="view space (default: the env's default)")
+    ap.add_argument("--out", required=True, help="output folder")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    policy = load_policy(a.checkpoint).eval()
+    if getattr(policy.config, "policy", None) != "pm_dp":
+        raise SystemExit(f"{a.checkpoint} is a {policy.config.policy} policy, not pm_dp")
+    out = Path(a.out)
+    frames, ok, first = rollout_frames(policy, a.task, a.seed, a.view_space, policy.config.image_size)
+    save_png(out / "point_map.png", point_map_image(policy, first))
+    write_video(frames + [frames[-1]] * 5, out / "keypoints.mp4", 10)
+    idx = np.linspace(0, len(frames) - 1, 5).round().astype(int)
+    save_png(out / "keypoints.png", np.hstack([np.pad(frames[i], ((3, 3), (3, 3), (0, 0))) for i in idx]))
+    print(f"wrote {out}/point_map.png, keypoints.mp4, keypoints.png ({'success' if ok else 'failure'}, {len(frames)} steps)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
