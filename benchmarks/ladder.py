@@ -124,6 +124,14 @@ def publish(run: Path, dest: Path, evals: list[str]) -> None:
                 shutil.copy(run / name / f, dest / name / f)
 
 
+def trained_steps(run: Path, method: str, asked: int) -> int:
+    """The steps the run really trained (its metrics' last step): the preset's epochs can end a
+    stage before ``--steps``."""
+    m = run / ("stage2" if method == "cal_dp" else "") / "metrics.jsonl"
+    lines = m.read_text().splitlines() if m.exists() else []
+    return int(json.loads(lines[-1])["step"]) if lines else asked
+
+
 def row(rung: int, run: Path, method: str, info: dict, probe: dict, steps: int, name: str) -> dict:
     a = info["aggregated"]
     t = _times(run)
@@ -142,7 +150,8 @@ def main(argv=None) -> None:
     ap.add_argument("--task", default="pick_cube", help="task name (default: pick_cube)")
     ap.add_argument("--rung", type=int, required=True, choices=(0, 1, 2), help="0 privileged state, 1 fixed camera, 2 free view")
     ap.add_argument("--episodes", type=int, default=200, help="expert episodes in the training store (default: 200)")
-    ap.add_argument("--steps", type=int, default=6400, help="training steps (stage 1 / the only stage; default: 6400)")
+    ap.add_argument("--steps", type=int, default=6400, help="training steps (stage 1 / the only stage; default: 6400); "
+                    "the cpu preset's 90 epochs end a run earlier on a small store (200 fixed-camera episodes: 5,760)")
     ap.add_argument("--stage2-steps", type=int, default=1920, help="Cal. DP stage-2 steps (default: 1920)")
     ap.add_argument("--eval-episodes", type=int, default=50, help="closed-loop episodes from seed 100000 (default: 50)")
     ap.add_argument("--image-size", type=int, default=64, help="store image size (default: 64)")
@@ -196,7 +205,7 @@ def main(argv=None) -> None:
     for run, method, evals in jobs:
         infos = {name: evaluate(run, a.task, name, a.eval_episodes, log, extra) for name, extra in evals}
         pr = probes(run, log)
-        steps = a.stage2_steps if method == "cal_dp" else a.steps
+        steps = trained_steps(run, method, a.stage2_steps if method == "cal_dp" else a.steps)
         for name, info in infos.items():
             r = row(a.rung, run, method, info, pr, steps, name)
             rows.append(r)

@@ -16,6 +16,7 @@ task = run.parent.name
 dest = Path("docs/results/ladder") / task
 L.publish(run, dest / run.name, evals)
 pr = json.loads((run / "probes.json").read_text()) if (run / "probes.json").exists() else {}
+steps = L.trained_steps(run, method, steps)
 rows = [L.row(rung, run, method, json.loads((run / e / "eval_info.json").read_text()), pr, steps, e) for e in evals]
 p = dest / "ladder.json"
 old = json.loads(p.read_text()) if p.exists() else []
