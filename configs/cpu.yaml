@@ -6,7 +6,9 @@
 # - a sim-only auxiliary loss: the image features must predict the task object's position in the
 #   camera frame (policy.aux_object_weight; off, with a note, for stores without object poses and
 #   for policies without the head). One fixed camera, pick_cube, 200 episodes, 6,400 steps:
-#   46% without it, 76% with it (50 episodes each, same seeds).
+#   46% without it, 76% with it (50 episodes each, same seeds). pm_dp's head predicts the object
+#   in the robot base frame instead (policy.aux_object_frame: auto): from free views, 300
+#   episodes, 6% without it, 98% with it (docs/results/point_maps).
 # 90 epochs are ~6,400 steps on 200 pick_cube episodes (~72 steps per epoch); Cal. DP's stage 2
 # gets 20 more epochs.
 batch_size: 64
