@@ -23,9 +23,7 @@ this layout (to hand-edit, or to check a round trip).
 from __future__ import annotations
 
 import json
-import os
 import re
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +33,7 @@ from tqdm import tqdm
 
 import anyview
 from anyview import geometry as geo
+from anyview.data.staging import staged
 from anyview.data.store import StoreWriter, open_store
 from anyview.errors import AnyviewError
 
@@ -50,6 +49,9 @@ POSE_TOL = 1e-4  # "calib" and "extrinsics" of one calibration must agree to thi
 
 class FolderImportError(AnyviewError):
     """A recordings folder that does not follow the layout; the message names the file."""
+
+
+NEVER = "import never overwrites a store: choose another --out or delete it"
 
 
 def _fail(path: Path | str, msg: str):
@@ -374,7 +376,7 @@ def import_folder(
     if not str(out).rstrip("/").endswith(".zarr"):
         raise FolderImportError(f"--out must be a .zarr path, got {out}")
     if out.exists():
-        _fail(out, "already exists; import never overwrites a store: choose another --out or delete it")
+        _fail(out, f"already exists; {NEVER}")
     if image_size is not None and image_size < 8:
         raise FolderImportError(f"--image-size must be at least 8 pixels, got {image_size}")
     if not src.is_dir():
@@ -388,13 +390,9 @@ def import_folder(
     shared = read_calibration(shared_path) if shared_path.exists() else None
     episodes = [plan_episode(i, p, shared, shared_path) for i, p in _episode_dirs(src)]
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.importing-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
     # disable=None: no bar when stderr is not a terminal, so a refusal stays one line there.
     bar = tqdm(episodes, desc="import", unit="ep", disable=True if not progress else None)
-    try:
+    with bar, staged(out, "importing", FolderImportError, NEVER) as tmp:
         writer, sizes = None, set()
         for ep in bar:
             rgb, depth, intrinsics, recorded = _load_frames(ep, image_size)
@@ -423,14 +421,6 @@ def import_folder(
             })  # fmt: skip
         writer.root.attrs["source_image_sizes"] = [list(hw) for hw in sorted(sizes)]
         open_store(tmp)  # what we wrote must pass the reader's checks before it gets the name
-        if out.exists():  # appeared while we worked: still never overwrite
-            _fail(out, "already exists; import never overwrites a store: choose another --out or delete it")
-        tmp.rename(out)
-    except BaseException:
-        bar.close()
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    bar.close()
     frames = int(sum(len(e.rgb) for e in episodes))
     return {"episodes": len(episodes), "frames": frames, "image_size": size, "source_image_sizes": sorted(sizes)}
 

@@ -34,6 +34,7 @@ import anyview
 from anyview import geometry as geo
 from anyview.data import lerobot_format as lf
 from anyview.data import lerobot_stats as ls
+from anyview.data.staging import staged
 from anyview.data.lerobot_video import VideoCodec, VideoWriter, read_frames, video_info
 from anyview.data.store import OBJECT_STATE as STORE_OBJECT_STATE
 from anyview.data.store import has_canonical, object_state_dim, open_store
@@ -253,7 +254,7 @@ def export_lerobot(store: str | Path, out: str | Path, repo_id: str | None = Non
 
     # disable=None: no bar when stderr is not a terminal, so a refusal stays one line there.
     bar = tqdm(range(len(ends)), desc="export", unit="ep", disable=True if not progress else None)
-    with bar, lf.staged(out, "exporting", NEVER) as tmp:
+    with bar, staged(out, "exporting", lf.LeRobotFormatError, NEVER) as tmp:
         # MB read at run time: a test makes it small to see files roll over.
         data = DataFiles(tmp, schema, lf.DATA_FILES_SIZE_IN_MB * MB)
         videos = {

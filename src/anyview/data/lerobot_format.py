@@ -19,10 +19,6 @@ the parquet column types LeRobot's ``datasets`` loader casts to, and the one err
 from __future__ import annotations
 
 import json
-import os
-import shutil
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -118,23 +114,6 @@ class FileSlot:
 def relpath(pattern: str, slot: FileSlot | tuple[int, int], **kw) -> str:
     chunk, file = (slot.chunk, slot.file) if isinstance(slot, FileSlot) else slot
     return pattern.format(chunk_index=chunk, file_index=file, **kw)
-
-
-@contextmanager
-def staged(out: Path, verb: str, never: str) -> Iterator[Path]:
-    """Build ``out`` in a hidden folder beside it, renamed to ``out`` only when the block ends
-    without an error: a refused or interrupted export or import leaves nothing behind."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.{verb}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
-        yield tmp
-        if out.exists():  # appeared while we worked: still never overwrite
-            fail(out, f"already exists; {never}")
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def write_json(path: Path, data: dict) -> None:

@@ -35,9 +35,10 @@ from tqdm import tqdm
 import anyview
 from anyview import geometry as geo
 from anyview.data import lerobot_format as lf
-from anyview.data.importer import Calibration, Resize, read_calibration
+from anyview.data.importer import NEVER, Calibration, Resize, read_calibration
 from anyview.data.lerobot_export import ANYVIEW_JSON
 from anyview.data.lerobot_video import read_frames
+from anyview.data.staging import staged
 from anyview.data.store import OBJECT_STATE as STORE_OBJECT_STATE
 from anyview.data.store import StoreWriter, open_store
 
@@ -47,7 +48,6 @@ GENERATOR = f"anyview {anyview.__version__} import lerobot"
 NEEDS_DEPTH = ("pm_dp", "dp3")
 NEEDS_CALIBRATION = ("cal_dp", "cal_fp", "pm_dp", "dp3", "calib_est")  # told the camera, or estimate it
 NEEDS_CANONICAL = ("stn_dp", "stn_bct")  # align to the canonical view recorded beside each frame
-NEVER = "import never overwrites a store: choose another --out or delete it"
 STORE_KEYS_SET_BY_WRITER = ("schema_version", "canonical_view", "object_state_dim")
 
 
@@ -469,7 +469,7 @@ def import_lerobot(src: str | Path, out: str | Path, camera: str | None = None, 
     tasks = read_tasks(src)
 
     bar = tqdm(total=len(episodes), desc="import", unit="ep", disable=True if not progress else None)
-    with bar, lf.staged(out, "importing", NEVER) as tmp:
+    with bar, staged(out, "importing", lf.LeRobotFormatError, NEVER) as tmp:
         writer = None
         by_file: dict[tuple[int, int], list[dict]] = {}
         for r in episodes:
