@@ -22,14 +22,19 @@ def _scale_for(width: int) -> int:
     return max(1, 256 // width)
 
 
+def to_pixels(points: np.ndarray, extrinsics, intrinsics, scale: int) -> tuple[np.ndarray, np.ndarray]:
+    """Base-frame points [N,3] as pixel centres [N,2] (int) of the frame upscaled by ``scale``,
+    and whether each lies in front of the camera [N]."""
+    uv, z = geo.project_base_points(np.asarray(points, np.float64)[:, :3], extrinsics, intrinsics)
+    return np.rint((uv + 0.5) * scale - 0.5).astype(int), z > 0
+
+
 def draw_plan(rgb: np.ndarray, plan: np.ndarray | None, extrinsics, intrinsics, scale: int) -> np.ndarray:
     """The frame upscaled by ``scale`` with the plan's positions as a yellow-to-magenta path."""
     img = np.ascontiguousarray(np.kron(rgb, np.ones((scale, scale, 1), np.uint8)))
     if plan is None or len(plan) == 0:
         return img
-    uv, z = geo.project_base_points(np.asarray(plan)[:, :3], extrinsics, intrinsics)
-    ok = z > 0
-    p = np.rint((uv + 0.5) * scale - 0.5).astype(int)
+    p, ok = to_pixels(plan, extrinsics, intrinsics, scale)
     n = len(plan)
     for k in range(n):
         if not ok[k]:

@@ -21,9 +21,8 @@ import cv2
 import numpy as np
 import torch
 
-from anyview import geometry as geo
 from anyview.evaluation.agents import ChunkAgent, history_batch
-from anyview.evaluation.video import annotate, draw_plan
+from anyview.evaluation.video import annotate, draw_plan, to_pixels
 from anyview.gallery import save_png
 
 CYAN, RED = (0, 230, 255), (255, 40, 40)
@@ -65,12 +64,12 @@ def keypoints_and_estimate(policy, agent: ChunkAgent, obs: dict) -> tuple[np.nda
     return (metres if metres is not None else np.zeros((0, 3))), est
 
 
-def draw_points(img: np.ndarray, points: np.ndarray, obs: dict, scale: int, colour, radius: int, cross: bool = False) -> None:
+def draw_points(img: np.ndarray, points: np.ndarray, frame: dict, scale: int, colour, radius: int, cross: bool = False) -> None:
     if len(points) == 0:
         return
-    uv, z = geo.project_base_points(np.asarray(points, np.float64), obs["extrinsics"], obs["intrinsics"])
-    for (u, v), zz in zip(np.rint((uv + 0.5) * scale - 0.5).astype(int), z):
-        if zz <= 0:
+    px, ok = to_pixels(points, frame["extrinsics"], frame["intrinsics"], scale)
+    for (u, v), front in zip(px, ok):
+        if not front:
             continue
         if cross:
             cv2.drawMarker(img, (int(u), int(v)), colour, cv2.MARKER_CROSS, 4 * radius, 2, cv2.LINE_AA)
@@ -78,28 +77,51 @@ def draw_points(img: np.ndarray, points: np.ndarray, obs: dict, scale: int, colo
             cv2.circle(img, (int(u), int(v)), radius, colour, -1, cv2.LINE_AA)
 
 
+class Watching:
+    """A :class:`ChunkAgent` that also notes, before each action, what pm_dp sees in the newest
+    frame (its keypoints and object estimate), so the evaluator's own episode loop
+    (:func:`anyview.evaluation.rollout.run_episode`) can record the rollout."""
+
+    def __init__(self, policy, n_action_steps: int = 8) -> None:
+        self.policy = policy
+        self.agent = ChunkAgent(policy, policy.config.n_obs, n_action_steps)
+
+    @property
+    def plan(self) -> np.ndarray | None:
+        return self.agent.plan
+
+    def reset(self, seed: int, env=None) -> None:
+        self.agent.reset(seed, env)
+        self.first: dict | None = None
+        self.seen: list[tuple[np.ndarray, np.ndarray | None]] = []
+
+    def act(self, obs: dict) -> np.ndarray:
+        if self.first is None:
+            self.first = obs
+        self.seen.append(keypoints_and_estimate(self.policy, self.agent, obs))
+        return self.agent.act(obs)
+
+
 def rollout_frames(policy, task: str, seed: int, view_space: str | None, image_size: int) -> tuple[list[np.ndarray], bool, dict]:
+    """One closed-loop episode with the keypoints drawn: (frames, success, the first observation)."""
+    from anyview.evaluation.rollout import EpisodeSpec, run_episode
     from anyview.sim.env import FreeViewEnv
 
     env = FreeViewEnv(task, image_size=image_size, **({"view_space": view_space} if view_space else {}))
-    agent = ChunkAgent(policy, policy.config.n_obs, 8)
-    obs, _ = env.reset(seed)
-    first = obs
-    agent.reset(seed, env)
+    watch = Watching(policy)
+    try:
+        ep = run_episode(env, watch, EpisodeSpec(0, seed), record=True)
+    finally:
+        env.close()
     scale = max(1, 256 // image_size)
-    frames, done, info, t = [], False, {"success": False}, 0
-    while not done:
-        kp, est = keypoints_and_estimate(policy, agent, obs)
-        action = agent.act(obs)
-        img = draw_plan(obs["rgb"], agent.plan, obs["extrinsics"], obs["intrinsics"], scale)
-        draw_points(img, kp, obs, scale, CYAN, max(2, scale // 2))
+    out = []
+    for t, (f, (kp, est)) in enumerate(zip(ep["frames"], watch.seen)):  # the frames the agent acted on
+        img = draw_plan(f["rgb"], f["plan"], f["extrinsics"], f["intrinsics"], scale)
+        draw_points(img, kp, f, scale, CYAN, max(2, scale // 2))
         if est is not None:
-            draw_points(img, est[None], obs, scale, RED, max(2, scale // 2), cross=True)
-        frames.append(annotate(img, f"seed {seed} t={t}"))
-        obs, _, term, trunc, info = env.step(action)
-        done, t = term or trunc, t + 1
-    env.close() if hasattr(env, "close") else None
-    return frames, bool(info["success"]), first
+            draw_points(img, est[None], f, scale, RED, max(2, scale // 2), cross=True)
+        out.append(annotate(img, f"seed {seed} t={t}"))
+    return out, ep["row"]["success"], watch.first
 
 
 def main(argv: list[str] | None = None) -> int:
