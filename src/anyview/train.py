@@ -581,7 +581,7 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
         raise TrainingError(f"--init {init} is a {init_ck['policy_config']['policy']} checkpoint; {policy_name} needs a trained {base_name}")
     ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"))  # STN: canonical frames
     if cfg.policy.privileged:  # state = 9-D robot state + the store's K object-pose values
-            cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
+        cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
     normalizer: Normalizer = ds.normalizer
     cfg = _with_background_box(cfg, policy_name, ds.task)
     cfg = _with_point_map_box(cfg, policy_name, ds.task)
