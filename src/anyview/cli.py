@@ -435,12 +435,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--suite", required=True, help="table2 | structure | view_space | data_size | lr | calib_noise | "
                    "sampler | multi_view (see docs/benchmark.md)")  # fmt: skip
-    s.add_argument("--scale", default="cpu", help="cpu (laptop: 64 px, small CNN, 100 episodes) or paper (256 px, "
+    s.add_argument("--scale", default="cpu", help="cpu (laptop: 64 px, small CNN, 300 episodes, 6,400 steps) or paper (256 px, "
                    "ResNet-18, the paper's episode counts) (default: cpu)")  # fmt: skip
     s.add_argument("--out", required=True, help="benchmark folder (shared by suites: their common jobs run once)")
     s.add_argument("--tasks", help="comma-separated subset of the suite's tasks (default: all of the suite's)")
     s.add_argument("--methods", help="comma-separated subset of the suite's methods (default: all of the suite's)")
     s.add_argument("--workers", type=int, default=2, help="simulation processes for generate and eval (default: 2)")
+    s.add_argument("--threads", type=int, default=None, help="torch threads per training, passed as threads=N (how a "
+                   "job runs, not part of its hash; e.g. 1 for each of two benchmarks side by side on 2 cores) "
+                   "(default: the preset's)")  # fmt: skip
     s.add_argument("--dry-run", action="store_true", help="print the commands that would run, one per line "
                    "(for a cluster scheduler), and run nothing")  # fmt: skip
     s.add_argument("--report-only", action="store_true", help="rewrite results.md/csv/plots from what is done")

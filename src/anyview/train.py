@@ -452,6 +452,8 @@ def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainCo
     w = cfg.policy.aux_object_weight
     if w < 0:
         raise BadConfigError(f"policy.aux_object_weight must be >= 0, got {w}")
+    if cfg.policy.aux_objects not in ("all", "first"):
+        raise BadConfigError(f"policy.aux_objects must be all or first, got {cfg.policy.aux_objects!r}")
     if w == 0:
         return cfg
     why = None
@@ -582,6 +584,9 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"))  # STN: canonical frames
     if cfg.policy.privileged:  # state = 9-D robot state + the store's K object-pose values
         cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
+    if cfg.policy.aux_object_weight > 0:  # the head's width: 3 per object it predicts
+        n = int(ds.object_cam.shape[1]) if cfg.policy.aux_objects == "all" else 3
+        cfg = replace(cfg, policy=replace(cfg.policy, aux_object_dim=n))
     normalizer: Normalizer = ds.normalizer
     cfg = _with_background_box(cfg, policy_name, ds.task)
     cfg = _with_point_map_box(cfg, policy_name, ds.task)

@@ -47,12 +47,15 @@ def _tables_of_registry(reg: dict, workers: int) -> dict[str, tuple[dict, list[T
 
 
 def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | None = None, methods: list[str] | None = None,
-                  workers: int = 2, dry_run: bool = False, report_only: bool = False, progress: bool = True) -> dict:  # fmt: skip
+                  workers: int = 2, dry_run: bool = False, report_only: bool = False, progress: bool = True,
+                  threads: int | None = None) -> dict:  # fmt: skip
     """Run what suite ``suite`` still needs and rewrite the report; returns what ran."""
     if workers < 1:
         raise BadConfigError(f"--workers must be >= 1, got {workers}")
+    if threads is not None and threads < 1:
+        raise BadConfigError(f"--threads must be >= 1, got {threads}")
     root = Path(out)
-    tables = build_suite(suite, scale, tasks, methods, workers)  # refuses unknown names before anything is written
+    tables = build_suite(suite, scale, tasks, methods, workers, threads)  # refuses unknown names before anything is written
     jobs = closure([c.job for t in tables for c in t.cells])
     if dry_run:
         todo = [j for j in jobs if not j.done(root)]
@@ -97,7 +100,7 @@ def run_cli(args) -> int:
         return [x.strip() for x in s.split(",") if x.strip()] if s else None
 
     r = run_benchmark(args.suite, args.scale, args.out, split(args.tasks), split(args.methods), args.workers,
-                      dry_run=args.dry_run, report_only=args.report_only)  # fmt: skip
+                      dry_run=args.dry_run, report_only=args.report_only, threads=args.threads)  # fmt: skip
     if args.dry_run:
         print(f"# {r['todo']} of {r['jobs']} jobs to run", flush=True)
         return 0

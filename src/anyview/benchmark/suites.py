@@ -27,7 +27,7 @@ PAPER_TASKS = (
 )
 ABBREV = dict(zip(PAPER_TASKS, ("P.C.", "P.D.", "C.F.", "P.S.", "A.B.", "P.P.", "S.B.", "I.S."), strict=True))
 LABEL = {"bct": "BC-T", "act": "ACT", "dp": "DP", "fp": "FP", "dp3": "DP3", "cal_dp": "Cal. DP", "cal_fp": "Cal. FP",
-         "stn_dp": "STN + DP", "stn_bct": "STN + BC-T", "calib_est": "calibration estimator"}  # fmt: skip
+         "stn_dp": "STN + DP", "stn_bct": "STN + BC-T", "pm_dp": "PM-DP (ours)", "calib_est": "calibration estimator"}  # fmt: skip
 METHODS = tuple(LABEL)
 CAL_BASE = {"cal_dp": "dp", "cal_fp": "fp"}
 
@@ -53,19 +53,25 @@ class Scale:
 
 
 SCALES = {
-    # 100 episodes, 64 px, the small CNN: DP + Cal. DP on one task in about 25 minutes on 2 cores.
-    # ACT and DP3 train 4-6x slower per sample (docs/benchmarks.md), so they get 50 epochs, not 200.
+    # 300 episodes (the paper's Table 2 count; from free views 300 is what pm_dp needed on pick_cube,
+    # docs/results/point_maps), 64 px, the small CNN. Every training stops at 6,400 steps (the
+    # ladder's budget: the preset's 90 epochs would be ~10k steps on pick_cube and ~3x that on the
+    # long-horizon tasks), Cal. DP's stage 2 at 2,000; about 30 + 12 minutes on one core each.
+    # ACT and DP3 train 4-6x slower per sample (docs/benchmarks.md), so they stop at 1,600 steps.
     "cpu": Scale(
         "cpu",
         "cpu",
         64,
-        100,
+        300,
         50,
-        (25, 50, 100),
+        (50, 100, 300),
+        train_overrides=("max_steps=6400",),
         method_overrides={
-            "act": ("epochs=50",),
-            "dp3": ("epochs=50",),
-            "calib_est": ("epochs=30", "policy.n_obs=1", "policy.n_obs_images=1"),
+            "cal_dp": ("max_steps=2000",),
+            "cal_fp": ("max_steps=2000",),
+            "act": ("max_steps=1600",),
+            "dp3": ("max_steps=1600",),
+            "calib_est": ("epochs=30", "max_steps=3000", "policy.n_obs=1", "policy.n_obs_images=1"),
         },
     ),
     # The paper: 300 episodes per task (Table 2), 256 px, ResNet-18, 1,200 + 200 epochs.
@@ -160,9 +166,10 @@ PAPER_TABLES_6_7 = {  # pick_cube, rows: training space, columns: test space
 class Builder:
     """Makes the jobs of one scale; equal configurations give equal jobs (by hash)."""
 
-    def __init__(self, scale: Scale, workers: int = 2) -> None:
+    def __init__(self, scale: Scale, workers: int = 2, threads: int | None = None) -> None:
         self.scale = scale
         self.workers = workers
+        self.threads = threads  # torch threads per training: how it runs, so not in the hash
 
     def dataset(self, task: str, episodes: int | None = None, view_space: str = "default", canonical: bool = False,
                 seed: int | None = None) -> Job:  # fmt: skip
@@ -182,7 +189,8 @@ class Builder:
             init = (self.train(CAL_BASE[method], data, overrides),)
         ov = (*common, *s.method_overrides.get(method, ()), *stage2)
         cfg = {"policy": method, "preset": s.preset, "overrides": list(ov)}
-        return make_job("train", f"{method}-{data.config['task']}", cfg, (data, *init))
+        run_args = (f"threads={self.threads}",) if self.threads else ()
+        return make_job("train", f"{method}-{data.config['task']}", cfg, (data, *init), run_args=run_args)
 
     def eval(self, run: Job, protocol: str = "free-view", calib_noise: float = 0.0, view_space: str | None = None,
              sampler: str | None = None, inference_steps: int | None = None, n_views: int = 5,
@@ -378,7 +386,7 @@ class Suite:
 
 
 SUITES = {
-    "table2": Suite(table2, PAPER_TASKS, ("bct", "act", "dp", "fp", "dp3", "cal_dp"), "methods x tasks, free-view free-object (Table 2)"),
+    "table2": Suite(table2, PAPER_TASKS, ("bct", "act", "dp", "fp", "dp3", "cal_dp", "pm_dp"), "methods x tasks, free-view free-object (Table 2)"),
     "structure": Suite(structure, ("pull_drawer", "push_stick", "arrange_bottle"), None, "Cal. DP structure ablation (Table 3)"),
     "view_space": Suite(view_space, ("pick_cube", "classify_fruits"), ("dp", "cal_dp"), "observation-space ablation and train/test mismatch (Tables 4, 6, 7)"),
     "data_size": Suite(data_size, ("pick_cube",), ("dp", "cal_dp"), "success and training time against the number of episodes (Figure 6)"),
@@ -391,7 +399,7 @@ SUITES = {
 
 
 def build_suite(name: str, scale: str | Scale, tasks: list[str] | None = None, methods: list[str] | None = None,
-                workers: int = 2) -> list[Table]:  # fmt: skip
+                workers: int = 2, threads: int | None = None) -> list[Table]:  # fmt: skip
     """The tables of suite ``name``; ``tasks`` / ``methods`` restrict (or, for tasks, extend) its defaults."""
     from anyview.sim.tasks import TASKS
 
@@ -417,7 +425,7 @@ def build_suite(name: str, scale: str | Scale, tasks: list[str] | None = None, m
         if bad:
             raise BadConfigError(f"suite {name} has rows {', '.join(rows)}; --methods {', '.join(bad)} is none of them")
     chosen_methods = list(methods) if methods is not None else (list(suite.methods) if suite.methods else None)
-    return suite.build(Builder(scale, workers), list(tasks or suite.tasks), chosen_methods)
+    return suite.build(Builder(scale, workers, threads), list(tasks or suite.tasks), chosen_methods)
 
 
 def _fixed_rows(name: str) -> list[str]:

@@ -143,12 +143,14 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.frame_episode = np.repeat(np.arange(len(episodes)), lengths)
         self.object_cam = self.object_base = None
         if object_target:
-            # The first task object's position in each frame's camera frame, in decimetres (a 1 cm
-            # error costs 0.01, the scale of the diffusion loss): what the image itself shows.
+            # Every task object's position (object_state holds position + quaternion per object) in
+            # each frame's camera frame, in decimetres (a 1 cm error costs 0.01, the scale of the
+            # diffusion loss): what the image itself shows. [N, 3K], objects in key-point order.
             ext = np.asarray(root["meta/extrinsics"][:], np.float64)[episodes][self.frame_episode]  # [N,4,4]
-            p = objects[:, :3].astype(np.float64)
-            self.object_cam = (10.0 * (np.einsum("nij,nj->ni", ext[:, :3, :3], p) + ext[:, :3, 3])).astype(np.float32)
-            self.object_base = (10.0 * p).astype(np.float32)  # the same point in the base frame
+            p = objects.reshape(len(objects), -1, 7)[:, :, :3].astype(np.float64)  # [N, K, 3]
+            cam = np.einsum("nij,nkj->nki", ext[:, :3, :3], p) + ext[:, None, :3, 3]
+            self.object_cam = (10.0 * cam).reshape(len(p), -1).astype(np.float32)
+            self.object_base = (10.0 * p).reshape(len(p), -1).astype(np.float32)  # the same points, base frame
         self.normalizer = normalizer or Normalizer.fit({"state": self.state, "action": self.action})
         self.state_n = self.normalizer.normalize("state", self.state)
         self.action_n = self.normalizer.normalize("action", self.action)

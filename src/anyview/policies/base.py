@@ -100,7 +100,7 @@ class PolicyConfig:
     bg_colour_lo: list[int] | None = None
     bg_colour_hi: list[int] | None = None
     # Sim-only auxiliary loss (0 = off): a linear head on the newest image's features predicts the
-    # first task object's position in the camera frame (from data/object_state and the frame's
+    # task objects' positions in the camera frame (from data/object_state and the frame's
     # extrinsics), its MSE weighted by this beside the action loss. It asks the image encoder to
     # localise the object, which the action loss alone may leave to the state history.
     aux_object_weight: float = 0.0
@@ -108,6 +108,12 @@ class PolicyConfig:
     # frame: what the actions need; from free views an image-frame encoder must infer the camera
     # for it), or auto: base for pm_dp, whose features already live in the base frame, else camera.
     aux_object_frame: str = "auto"
+    # Which objects it predicts: all (every task key point, gripper aside, in Task.key_points order:
+    # the free objects and the fixtures a task randomises, e.g. push_stick's walls) or first (the
+    # first only; pick_cube has one). aux_object_dim = 3 x that count; `anyview train` sets it from
+    # the store's data/object_state.
+    aux_objects: str = "all"
+    aux_object_dim: int = 3
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:

@@ -83,7 +83,7 @@ class DiffusionPolicy(Policy):
             dim = getattr(self.obs_encoder, "image_feature_dim", None)
             if dim is None:
                 raise BadConfigError("policy.aux_object_weight needs an image encoder (not encoder=none)")
-            self.aux_head = nn.Linear(dim, 3)
+            self.aux_head = nn.Linear(dim, config.aux_object_dim)
 
     # --- hooks the calibration and point-map variants override ---------------------------------
 
@@ -127,7 +127,8 @@ class DiffusionPolicy(Policy):
         loss = self.objective.loss(lambda x, t: self._net(x, t, cond, context, cache), batch["action"].float(), generator)
         if self.aux_head is not None:  # sim-only: the image features must say where the object is
             pred = self.aux_head(image_features)
-            loss = loss + self.config.aux_object_weight * F.mse_loss(pred, batch[self.aux_key].float())
+            target = batch[self.aux_key][:, : pred.shape[1]].float()  # aux_objects=first: the first object's xyz
+            loss = loss + self.config.aux_object_weight * F.mse_loss(pred, target)
         return loss
 
     @torch.no_grad()

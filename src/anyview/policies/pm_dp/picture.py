@@ -49,7 +49,7 @@ def point_map_image(policy, obs: dict) -> np.ndarray:
 
 @torch.no_grad()
 def keypoints_and_estimate(policy, agent: ChunkAgent, obs: dict) -> tuple[np.ndarray, np.ndarray | None]:
-    """The newest frame's xyz keypoints [K,3] and the auxiliary head's object estimate [3] (or
+    """The newest frame's xyz keypoints [K,3] and the auxiliary head's object estimates [M,3] (or
     None), in metres in the base frame, as the policy computes them (eval mode: centre crop)."""
     enc = policy.obs_encoder.frame_encoder
     batch = history_batch([obs], agent.told_calib(obs))
@@ -60,7 +60,7 @@ def keypoints_and_estimate(policy, agent: ChunkAgent, obs: dict) -> tuple[np.nda
     est = None
     if policy.aux_head is not None and policy.aux_key == "object_base":
         feats = enc(rgb, depth, batch["intrinsics"], batch["calib"])
-        est = policy.aux_head(feats)[0].numpy() / 10.0  # the head predicts decimetres
+        est = policy.aux_head(feats)[0].numpy().reshape(-1, 3) / 10.0  # decimetres; one row per object
     return (metres if metres is not None else np.zeros((0, 3))), est
 
 
@@ -119,7 +119,7 @@ def rollout_frames(policy, task: str, seed: int, view_space: str | None, image_s
         img = draw_plan(f["rgb"], f["plan"], f["extrinsics"], f["intrinsics"], scale)
         draw_points(img, kp, f, scale, CYAN, max(2, scale // 2))
         if est is not None:
-            draw_points(img, est[None], f, scale, RED, max(2, scale // 2), cross=True)
+            draw_points(img, est, f, scale, RED, max(2, scale // 2), cross=True)
         out.append(annotate(img, f"seed {seed} t={t}"))
     return out, ep["row"]["success"], watch.first
 
