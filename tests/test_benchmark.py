@@ -9,6 +9,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -32,8 +33,11 @@ def tiny(monkeypatch):
 
 
 def test_hashes_ignore_how_jobs_run_and_suites_share_jobs():
-    a, b = Builder(SCALES["cpu"], workers=1), Builder(SCALES["cpu"], workers=4)
+    a, b = Builder(SCALES["cpu"], workers=1), Builder(SCALES["cpu"], workers=4, threads=1)
     assert a.dataset("pick_cube").hash == b.dataset("pick_cube").hash
+    # threads is how a training runs: the same job, told to the command only
+    ja, jb = a.method_run("pm_dp", "pick_cube"), b.method_run("pm_dp", "pick_cube")
+    assert ja.hash == jb.hash and jb.argv(Path("B"))[-1] == "threads=1" and "threads=1" not in ja.argv(Path("B"))
     assert a.dataset("pick_cube").hash != a.dataset("pick_cube", episodes=50).hash
     t2 = closure([c.job for t in build_suite("table2", "cpu", ["pick_cube"], ["dp", "cal_dp"]) for c in t.cells])
     noise = closure([c.job for t in build_suite("calib_noise", "cpu", ["pick_cube"]) for c in t.cells])
@@ -42,9 +46,10 @@ def test_hashes_ignore_how_jobs_run_and_suites_share_jobs():
     assert len(shared) == 4
     cal = next(j for j in t2 if j.kind == "train" and j.config["policy"] == "cal_dp")
     assert [d.kind for d in cal.deps] == ["generate", "train"] and cal.deps[1].config["policy"] == "dp"
-    # the paper's Table 2 grid, all of it, with every baseline at the cpu scale
+    # the paper's Table 2 grid, all of it, with every baseline at the cpu scale, and our PM-DP row
     full = build_suite("table2", "cpu")
-    assert len(full[0].cells) == 6 * 8 and full[0].paper[("Cal. DP", "push_stick")] == 80
+    assert len(full[0].cells) == 7 * 8 and full[0].paper[("Cal. DP", "push_stick")] == 80
+    assert "PM-DP (ours)" in full[0].rows and not any(r == "PM-DP (ours)" for r, _ in full[0].paper)
 
 
 def test_refusals(tiny, tmp_path):

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from anyview.errors import BadConfigError
 from anyview.sim.tasks import make_task, task_names
@@ -218,3 +219,37 @@ def test_preset_aux_loss_is_off_where_it_cannot_apply(small_store, capsys):
     assert capsys.readouterr().out.count("note: policy.aux_object_weight") == 2
     with pytest.raises(BadConfigError, match=">= 0"):
         _aux_for(TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["policy.aux_object_weight=-1"])), "dp", small_store)
+
+
+def test_aux_objects_all_predicts_every_task_object_and_first_only_the_first(tmp_path):
+    """strike_ball has two key points (ball, hole): aux_objects=all asks for both, in the camera
+    or base frame, and `anyview train` sizes the head from the store; first keeps the first."""
+    from anyview.data.dataset import FreeViewDataset
+    from anyview.data.generate import generate
+    from anyview.data.store import open_store
+    from anyview.train import TrainConfig, apply_overrides, load_preset, train
+
+    store = tmp_path / "sb.zarr"
+    generate("strike_ball", 2, store, image_size=32, workers=1, progress=False)
+    root = open_store(store)
+    objects = root["data/object_state"][:].reshape(-1, 2, 7)  # ball, hole: xyz + quaternion each
+    ext = root["meta/extrinsics"][0]
+    ds = FreeViewDataset(store, n_obs=2, horizon=4, object_target=True)
+    item = ds[5]
+    assert item["object_base"].shape == (6,) and item["object_cam"].shape == (6,)
+    t = ds.indices(5)[0][-1]  # the newest observed frame, the one the target describes
+    for k in range(2):
+        p = objects[t, k, :3].astype(np.float64)
+        np.testing.assert_allclose(item["object_base"][3 * k : 3 * k + 3].numpy() / 10.0, p, atol=1e-6)
+        np.testing.assert_allclose(item["object_cam"][3 * k : 3 * k + 3].numpy() / 10.0, ext[:3, :3] @ p + ext[:3, 3], atol=1e-5)
+    small = ["max_steps=2", "batch_size=8", "threads=1", "policy.image_size=32", "policy.crop=28", "policy.down_dims=[16,32]",
+             "policy.encoder_dim=32", "policy.horizon=4"]  # fmt: skip
+    dims = {}
+    for which in ("all", "first"):
+        cfg = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), [*small, f"policy.aux_objects={which}"]))
+        run = tmp_path / which
+        train("dp", store, run, cfg, progress=False)
+        dims[which] = yaml.safe_load((run / "config.yaml").read_text())["policy"]["aux_object_dim"]
+    assert dims == {"all": 6, "first": 3}
+    with pytest.raises(BadConfigError, match="aux_objects"):
+        train("dp", store, tmp_path / "bad", TrainConfig.from_dict(apply_overrides(load_preset("cpu"), [*small, "policy.aux_objects=some"])))
