@@ -88,6 +88,10 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, tmp_path):
     assert float(cal["train_s"]) > float(next(x for x in rows if x["row"] == "DP")["train_s"]) > 0
     assert (root / "commands.sh").read_text().count("\n") == 5
     assert list((root / "plots").glob("table2_tiny_0.png"))
+    # Means, the paired margin on the same seeds, and what the task cost.
+    pc = {x["row"]: float(x["pc_success"]) for x in rows}
+    assert f"| Cal. DP − DP | lift_cube | 2 | {pc['Cal. DP'] - pc['DP']:+.1f} |" in md
+    assert re.search(r"\| lift_cube \| 100\.0% \(2 of 2\) \| [0-9.]+, [0-9]+, [0-9.]+ \|", md)
 
     again = run_benchmark("table2", tiny, root, tasks=["lift_cube"], methods=["dp", "cal_dp"], workers=1, progress=False)
     assert again["todo"] == 0  # everything reused
@@ -131,3 +135,17 @@ def test_a_killed_attempt_keeps_its_time(tmp_path, monkeypatch):
     rec = run_job(job, root)
     assert rec["status"] == "done" and 59 <= rec["wall_s_earlier_attempts"] <= 61
     assert rec["wall_s"] > rec["wall_s_earlier_attempts"]
+
+
+def test_paired_margin_is_episode_by_episode_and_its_interval_is_stable():
+    from anyview.benchmark.summary import paired_margin
+
+    a = {"t1": {s: s % 2 == 0 for s in range(10)}, "t2": {s: True for s in range(10)}}
+    b = {"t1": {s: False for s in range(10)}, "t2": {s: s < 5 for s in range(10)}, "t3": {0: True}}
+    r = paired_margin(a, b)
+    assert r["tasks"] == ["t1", "t2"] and r["n_pairs"] == 20  # t3: only one side has it
+    assert r["margin"] == pytest.approx(50.0)  # (50 + 50) / 2 points
+    assert r["ci95_low"] < 50.0 < r["ci95_high"] and r == paired_margin(a, b)  # fixed bootstrap seed
+    same = paired_margin(a, a)
+    assert same["margin"] == 0.0 and same["ci95_low"] == same["ci95_high"] == 0.0
+    assert paired_margin(a, {})["margin"] is None

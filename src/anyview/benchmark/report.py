@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from anyview.benchmark.jobs import Job
+from anyview.benchmark.summary import summary_markdown
 from anyview.benchmark.suites import ABBREV, Table
 
 
@@ -219,6 +220,9 @@ def write_report(root: Path, suites: dict[str, tuple[dict, list[Table]]]) -> tup
             made = plot_data_size(t, root, plot) if name == "data_size" else plot_table(t, root, plot)
             if made:
                 md += [f"![{t.title}]({os.path.relpath(made, root)})", ""]
+            extra = summary_markdown(t, root)
+            if extra:
+                md += [extra, ""]
             done_cells = [r for c in t.cells if (r := cell_result(c.job, root))]
             times = [r["train_s"] for r in done_cells if r["train_s"] is not None]
             if done_cells:
