@@ -93,6 +93,16 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, tmp_path):
     assert f"| Cal. DP − DP | lift_cube | 2 | {pc['Cal. DP'] - pc['DP']:+.1f} |" in md
     assert re.search(r"\| lift_cube \| 100\.0% \(2 of 2\) \| [0-9.]+, [0-9]+, [0-9.]+ \|", md)
 
+    # The published copy (benchmarks/publish_benchmark.py) keeps every link of results.md, not the stores.
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    from publish_benchmark import publish
+
+    pub = tmp_path / "pub"
+    publish(root, pub)
+    for link in re.findall(r"\]\(([^)]+)\)", (pub / "results.md").read_text()):
+        assert (pub / link).exists(), link
+    assert not list(pub.rglob("*.zarr")) and not list(pub.rglob("*.pt"))
+
     again = run_benchmark("table2", tiny, root, tasks=["lift_cube"], methods=["dp", "cal_dp"], workers=1, progress=False)
     assert again["todo"] == 0  # everything reused
 
