@@ -425,7 +425,10 @@ def build_suite(name: str, scale: str | Scale, tasks: list[str] | None = None, m
         if bad:
             raise BadConfigError(f"suite {name} has rows {', '.join(rows)}; --methods {', '.join(bad)} is none of them")
     chosen_methods = list(methods) if methods is not None else (list(suite.methods) if suite.methods else None)
-    return suite.build(Builder(scale, workers, threads), list(tasks or suite.tasks), chosen_methods)
+    # Columns in the paper's order whatever order they were asked in (runs of a few tasks at a time add up).
+    order = [*suite.tasks, *(t for t in PAPER_TASKS if t not in suite.tasks)]
+    chosen_tasks = sorted(dict.fromkeys(tasks or suite.tasks), key=lambda t: order.index(t) if t in order else len(order))
+    return suite.build(Builder(scale, workers, threads), chosen_tasks, chosen_methods)
 
 
 def _fixed_rows(name: str) -> list[str]:

@@ -103,13 +103,15 @@ def summary_markdown(t: Table, root: Path) -> str:
         paper = [t.paper.get((LABEL[m], t_)) for t_ in done]
         pm = f"{np.mean(paper):.1f}%" if paper and all(p is not None for p in paper) else "—"
         lines.append(f"| {LABEL[m]} | {len(done)} of {len(tasks)} | {mean:.1f}% | {pm} |")
-    lines += ["", "| margin | tasks (both done) | episode pairs | margin, points | 95% CI (paired bootstrap) |",
-              "|---|---|---|---|---|"]  # fmt: skip
+    margins = []
     for a, b in combinations(methods, 2):  # the later row minus the earlier: Cal. DP - DP, PM-DP - DP, ...
         r = paired_margin(succ[b], succ[a])
         if r["margin"] is not None:
-            lines.append(f"| {LABEL[b]} − {LABEL[a]} | {', '.join(r['tasks'])} | {r['n_pairs']} | {r['margin']:+.1f} | "
-                         f"{r['ci95_low']:+.1f} to {r['ci95_high']:+.1f} |")  # fmt: skip
+            margins.append(f"| {LABEL[b]} − {LABEL[a]} | {', '.join(r['tasks'])} | {r['n_pairs']} | {r['margin']:+.1f} | "
+                           f"{r['ci95_low']:+.1f} to {r['ci95_high']:+.1f} |")  # fmt: skip
+    if margins:
+        lines += ["", "| margin | tasks (both done) | episode pairs | margin, points | 95% CI (paired bootstrap) |",
+                  "|---|---|---|---|---|", *margins]  # fmt: skip
     lines += ["", "#### Cost per task", "",
               "| task | expert success (store seeds) | " + " | ".join(f"{LABEL[m]}: train min, samples/s, eval min" for m in methods) + " |",
               "|---" * (len(methods) + 2) + "|"]  # fmt: skip
