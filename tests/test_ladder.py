@@ -214,6 +214,7 @@ def test_preset_aux_loss_is_off_where_it_cannot_apply(small_store, capsys):
     assert _aux_for(cfg, "dp", small_store).policy.aux_object_weight == cfg.policy.aux_object_weight
     assert _aux_for(cfg, "bct", small_store).policy.aux_object_weight == 0.0
     assert _aux_for(cfg, "pm_dp", small_store).policy.aux_object_weight == cfg.policy.aux_object_weight
+    assert _aux_for(cfg, "dp3", small_store).policy.aux_object_weight == cfg.policy.aux_object_weight
     state_only = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["policy.encoder=none"]))
     assert _aux_for(state_only, "dp", small_store).policy.aux_object_weight == 0.0
     assert capsys.readouterr().out.count("note: policy.aux_object_weight") == 2
@@ -253,3 +254,30 @@ def test_aux_objects_all_predicts_every_task_object_and_first_only_the_first(tmp
     assert dims == {"all": 6, "first": 3}
     with pytest.raises(BadConfigError, match="aux_objects"):
         train("dp", store, tmp_path / "bad", TrainConfig.from_dict(apply_overrides(load_preset("cpu"), [*small, "policy.aux_objects=some"])))
+
+
+def test_dp3_aux_head_predicts_the_objects_in_the_base_frame(small_store):
+    from policy_helpers import fit_one_batch
+
+    from anyview.data.dataset import FreeViewDataset
+    from anyview.policies import make_policy
+    from anyview.policies.base import PolicyConfig
+
+    small = dict(policy="dp3", n_obs=2, n_obs_images=2, horizon=4, image_size=32, down_dims=(16, 32), state_embed_dim=16,
+                 diffusion_step_embed_dim=16, dp3_n_points=64, dp3_point_dim=16)  # fmt: skip
+    ds = FreeViewDataset(small_store, n_obs=2, horizon=4, object_target=True)
+    batch = {k: torch.stack([ds[i][k] for i in range(16)]) for k in ds[0]}
+    assert make_policy(PolicyConfig(**small), ds.normalizer).aux_head is None
+    torch.manual_seed(0)
+    dp3 = make_policy(PolicyConfig(**small, aux_object_weight=1.0), ds.normalizer)
+    assert dp3.aux_key == "object_base" and dp3.aux_head is not None  # its cloud is in the base frame
+    with torch.no_grad():
+        total = dp3.compute_loss(batch, torch.Generator().manual_seed(0))
+        head, dp3.aux_head = dp3.aux_head, None
+        plain = dp3.compute_loss(batch, torch.Generator().manual_seed(0))  # the same noise, no aux term
+        dp3.aux_head = head
+    assert total > plain
+    losses = fit_one_batch(dp3, batch, steps=30, lr=3e-3)
+    assert losses[-1] < 0.5 * losses[0]
+    with pytest.raises(BadConfigError, match="aux_object_frame"):
+        make_policy(PolicyConfig(**small, aux_object_weight=1.0, aux_object_frame="world"), ds.normalizer)

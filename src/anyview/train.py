@@ -441,7 +441,7 @@ def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, ca
     return ds, train_eps, val_eps
 
 
-AUX_POLICIES = ("dp", "cal_dp", "fp", "cal_fp", "pm_dp")  # the policies with an auxiliary object head
+AUX_POLICIES = ("dp", "cal_dp", "fp", "cal_fp", "pm_dp", "dp3")  # the policies with an auxiliary object head
 
 
 def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainConfig:

@@ -179,6 +179,12 @@ class DP3Policy(Policy):
             kernel_size=c.kernel_size,
             n_groups=c.n_groups,
         )
+        # Sim-only auxiliary loss (policy.aux_object_weight): the newest cloud's feature predicts the
+        # task objects. The cloud is in the base frame, so auto means base, as for pm_dp.
+        if c.aux_object_frame not in ("auto", "camera", "base"):
+            raise BadConfigError(f"policy.aux_object_frame must be auto, camera or base, got {c.aux_object_frame!r}")
+        self.aux_key = "object_cam" if c.aux_object_frame == "camera" else "object_base"
+        self.aux_head = nn.Linear(self.point_encoder.out_dim, c.aux_object_dim) if c.aux_object_weight > 0 else None
 
     def point_clouds(self, batch: dict[str, Tensor]) -> Tensor:
         """The sampled base-frame clouds [B, n_images, dp3_n_points, 3] of the newest frames."""
@@ -201,6 +207,10 @@ class DP3Policy(Policy):
         return out.to(d.device).view(b, k, -1, 3)
 
     def encode(self, batch: dict[str, Tensor]) -> Tensor:
+        return self._encode(batch)[0]
+
+    def _encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """The global condition and the newest cloud's point feature."""
         state = batch["state"].float()
         b, t = state.shape[:2]
         if t != self.config.n_obs or batch["depth"].shape[:2] != (b, t):
@@ -208,13 +218,17 @@ class DP3Policy(Policy):
                 f"expected {self.config.n_obs} observation frames, got depth {tuple(batch['depth'].shape)}, state {tuple(state.shape)}"
             )
         cloud = self.point_clouds(batch)
-        pts = self.point_encoder(cloud.flatten(0, 1)).view(b, -1)
-        return torch.cat([pts, self.state_mlp(state).view(b, -1)], dim=-1)
+        pts = self.point_encoder(cloud.flatten(0, 1)).view(b, self.n_images, -1)
+        return torch.cat([pts.flatten(1), self.state_mlp(state).view(b, -1)], dim=-1), pts[:, -1]
 
     def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
-        cond = self.encode(batch)
+        cond, newest = self._encode(batch)
         cache = self.unet.precompute_cond(cond)
-        return self.objective.loss(lambda x, t: self.unet(x, t, cond, cache), batch["action"].float(), generator)
+        loss = self.objective.loss(lambda x, t: self.unet(x, t, cond, cache), batch["action"].float(), generator)
+        if self.aux_head is not None:
+            pred = self.aux_head(newest)
+            loss = loss + self.config.aux_object_weight * F.mse_loss(pred, batch[self.aux_key][:, : pred.shape[1]].float())
+        return loss
 
     @torch.no_grad()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
