@@ -3,9 +3,9 @@
 # - 2 observation steps (state and image), not 8: with an 8-step state history the policy
 #   replays the motion in it and ignores its images (the "copycat" failure);
 # - random 56 px crops of the 64 px frames in training (centre crop at test), RGB and depth alike;
-# - a sim-only auxiliary loss: the image features must predict the task object's position in the
-#   camera frame (policy.aux_object_weight; off, with a note, for stores without object poses and
-#   for policies without the head). One fixed camera, pick_cube, 200 episodes, 6,400 steps:
+# - a sim-only auxiliary loss: the image features must predict the task objects' positions in the
+#   camera frame (policy.aux_object_weight; every object, policy.aux_objects: all; off, with a
+#   note, for stores without object poses and for policies without the head: bct, act). One fixed camera, pick_cube, 200 episodes, 6,400 steps:
 #   46% without it, 76% with it (50 episodes each, same seeds). pm_dp's head predicts the object
 #   in the robot base frame instead (policy.aux_object_frame: auto): from free views, 300
 #   episodes, 6% without it, 98% with it (docs/results/point_maps).
