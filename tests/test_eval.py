@@ -152,7 +152,12 @@ def test_calibration_noise_is_per_episode_and_seeded():
 def test_wilson_interval_known_values():
     lo, hi = wilson_interval(8, 10)
     assert abs(lo - 0.4902) < 1e-3 and abs(hi - 0.9433) < 1e-3
-    assert wilson_interval(0, 50)[0] < 1e-12 and abs(wilson_interval(0, 50)[1] - 0.0713) < 1e-3
+    assert wilson_interval(0, 50)[0] == 0.0 and abs(wilson_interval(0, 50)[1] - 0.0713) < 1e-3
+    assert wilson_interval(50, 50)[1] == 1.0
+    for n in (1, 7, 50, 333):  # the interval brackets the rate exactly (plots take p - lo >= 0)
+        for k in range(n + 1):
+            lo, hi = wilson_interval(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0
 
 
 def test_plan_is_drawn_where_it_projects():

@@ -88,7 +88,10 @@ def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | No
                 bar.write(f"[{i}/{len(todo)}] {j.kind} {j.name}: {j.command(root)}\n    log: {j.log(root)}")
                 ran.append(run_job(j, root))
                 bar.update()
-                report()  # partial results are readable while the rest runs
+                try:
+                    report()  # partial results are readable while the rest runs
+                except Exception as e:  # noqa: BLE001 - a report bug must not stop the jobs still to run
+                    bar.write(f"warning: the report could not be written ({type(e).__name__}: {e}); the jobs go on")
         finally:
             bar.close()
     report()

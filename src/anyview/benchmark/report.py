@@ -126,9 +126,10 @@ def plot_table(t: Table, root: Path, path: Path) -> Path | None:
         pos = x - 0.4 + width * (i + 0.5)
         vals = [by.get((r, c)) for c in t.cols]
         h = [v["pc_success"] if v else np.nan for v in vals]
-        err = np.array(
+        # Clipped: intervals written before wilson_interval bracketed p can sit 1e-16 past it.
+        err = np.clip(np.array(
             [[v["pc_success"] - v["ci95_low"], v["ci95_high"] - v["pc_success"]] if v else [0, 0] for v in vals]
-        ).T
+        ).T, 0, None)
         bars = ax.bar(pos, h, width, yerr=err, capsize=2, label=r)
         paper = [t.paper.get((r, c), np.nan) for c in t.cols]
         if not all(np.isnan(paper)):
@@ -164,8 +165,8 @@ def plot_data_size(t: Table, root: Path, path: Path) -> Path | None:
             continue
         n = [p[0] for p in pts]
         s = [p[1]["pc_success"] for p in pts]
-        lo = [p[1]["pc_success"] - p[1]["ci95_low"] for p in pts]
-        hi = [p[1]["ci95_high"] - p[1]["pc_success"] for p in pts]
+        lo = [max(0.0, p[1]["pc_success"] - p[1]["ci95_low"]) for p in pts]
+        hi = [max(0.0, p[1]["ci95_high"] - p[1]["pc_success"]) for p in pts]
         a1.errorbar(n, s, yerr=[lo, hi], marker="o", capsize=3, label=r)
         tm = [(p[0], p[1]["train_s"] / 60) for p in pts if p[1]["train_s"] is not None]
         if tm:

@@ -81,4 +81,5 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # Clamped to bracket p: at k = 0 (or n) rounding would otherwise leave the bound 1e-16 past it.
+    return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
