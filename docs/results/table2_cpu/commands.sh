@@ -18,3 +18,6 @@ anyview eval --checkpoint outputs/table2_cpu/runs/pm_dp-strike_ball-d585e1431e -
 anyview generate --task insert_stick --episodes 300 --seed 0 --image-size 64 --view-space default --out outputs/table2_cpu/datasets/insert_stick-2a7349a97d.zarr --workers 1
 anyview train --policy pm_dp --dataset outputs/table2_cpu/datasets/insert_stick-2a7349a97d.zarr --out outputs/table2_cpu/runs/pm_dp-insert_stick-407bbe4dca --preset cpu max_steps=6400 threads=1
 anyview eval --checkpoint outputs/table2_cpu/runs/pm_dp-push_stick-29cd145023 --task push_stick --episodes 50 --seed 100000 --protocol free-view --calib-noise 0.0 --out outputs/table2_cpu/evals/pm_dp-push_stick-ae9257b5c1 --workers 1 --videos 2
+anyview train --policy dp --dataset outputs/table2_cpu/datasets/pull_drawer-d04ed08683.zarr --out outputs/table2_cpu/runs/dp-pull_drawer-7394809b1e --preset cpu max_steps=6400 threads=1
+anyview eval --checkpoint outputs/table2_cpu/runs/pm_dp-insert_stick-407bbe4dca --task insert_stick --episodes 50 --seed 100000 --protocol free-view --calib-noise 0.0 --out outputs/table2_cpu/evals/pm_dp-insert_stick-6db96c0ae3 --workers 1 --videos 2
+anyview train --policy dp --dataset outputs/table2_cpu/datasets/strike_ball-37b2862b0a.zarr --out outputs/table2_cpu/runs/dp-strike_ball-cbb74dc163 --preset cpu max_steps=6400 threads=1

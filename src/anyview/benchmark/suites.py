@@ -425,6 +425,9 @@ def build_suite(name: str, scale: str | Scale, tasks: list[str] | None = None, m
         if bad:
             raise BadConfigError(f"suite {name} has rows {', '.join(rows)}; --methods {', '.join(bad)} is none of them")
     chosen_methods = list(methods) if methods is not None else (list(suite.methods) if suite.methods else None)
+    if chosen_methods is not None and suite.methods is not None:  # rows in the suite's order (the margins subtract down it)
+        rank = [*suite.methods, *(m for m in METHODS if m not in suite.methods)]
+        chosen_methods = sorted(dict.fromkeys(chosen_methods), key=rank.index)
     # Columns in the paper's order whatever order they were asked in (runs of a few tasks at a time add up).
     order = [*suite.tasks, *(t for t in PAPER_TASKS if t not in suite.tasks)]
     chosen_tasks = sorted(dict.fromkeys(tasks or suite.tasks), key=lambda t: order.index(t) if t in order else len(order))
