@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from anyview.benchmark.jobs import Job
+from anyview.benchmark.jobs import Job, closure
 from anyview.benchmark.suites import LABEL, Table
 
 N_BOOT = 10_000
@@ -117,7 +117,7 @@ def summary_markdown(t: Table, root: Path) -> str:
               "|---" * (len(methods) + 2) + "|"]  # fmt: skip
     for t_ in tasks:
         some = next((c for m in methods if (c := by.get((m, t_)))), None)
-        store = _store_of(some.job) if some else None
+        store = next((j for j in closure([some.job]) if j.kind == "generate"), None) if some else None
         ex = expert_success(store.path(root)) if store is not None and store.done(root) else None
         row = [t_, f"{ex['pc']:.1f}% ({ex['episodes']} of {ex['tried']})" if ex else "—"]
         for m in methods:
@@ -135,12 +135,3 @@ def summary_markdown(t: Table, root: Path) -> str:
               "samples/s: steps x batch / wall time, loading included."]  # fmt: skip
     return "\n".join(lines)
 
-
-def _store_of(job: Job) -> Job | None:
-    for j in job.deps:
-        if j.kind == "generate":
-            return j
-        found = _store_of(j)
-        if found is not None:
-            return found
-    return None
