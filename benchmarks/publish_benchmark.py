@@ -6,18 +6,27 @@ finished evaluation its eval_info.json and contact sheet, per training its confi
 
 The links in results.md are relative to the folder, so they hold in the copy. Rerun it as cells
 finish: it overwrites the copy's files with the folder's and never deletes any.
+
+    python benchmarks/publish_benchmark.py --restore docs/results/table2_cpu outputs/table2_cpu
+
+goes the other way, for a new machine (or a wiped outputs/): the finished evaluations, their job
+markers and the runs' configs and metrics come back, so ``anyview benchmark`` reports them and
+runs only the cells still missing (a done evaluation needs neither its checkpoint nor its store).
+It never overwrites a file the benchmark folder already has.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 from pathlib import Path
 
 KEEP_TOP = ("results.md", "results.csv", "commands.sh", "suites.json")
 KEEP_EVAL = ("eval_info.json", "contact_sheet.png")
-KEEP_RUN = ("config.yaml", "loss_curve.png", "stage2/loss_curve.png", "stage1/loss_curve.png", "stage2/config.yaml")
+KEEP_RUN = ("config.yaml", "loss_curve.png", "metrics.jsonl", "stage2/loss_curve.png", "stage1/loss_curve.png",
+            "stage2/config.yaml", "stage2/metrics.jsonl")
 
 
 def publish(src: Path, dest: Path) -> list[Path]:
@@ -39,12 +48,54 @@ def publish(src: Path, dest: Path) -> list[Path]:
     return out
 
 
+def _union(a, b):
+    if a is None or b is None:
+        return None  # one side asked for the suite's defaults: all of them
+    return a + [x for x in b if x not in a]
+
+
+def restore(pub: Path, root: Path) -> list[Path]:
+    """Put a published copy's finished results back into the benchmark folder ``root``."""
+    if not (pub / "results.md").exists() or not (pub / "jobs").is_dir():
+        raise SystemExit(f"error: {pub} is not a published benchmark (no results.md and jobs/)")
+    files = []
+    for m in sorted((pub / "jobs").glob("*.json")):
+        try:
+            rec = json.loads(m.read_text())
+        except json.JSONDecodeError:
+            raise SystemExit(f"error: {m} is not valid JSON") from None
+        if rec.get("status") == "done":  # a cell cut short stays to be run
+            files.append(m)
+    files += sorted((pub / "evals").glob("*/*")) + sorted(f for f in (pub / "runs").rglob("*") if f.is_file())
+    out = []
+    for f in files:
+        to = root / f.relative_to(pub)
+        if to.exists():
+            continue  # the live folder's own results win
+        to.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(f, to)
+        out.append(to)
+    # What was asked of each suite, so the report shows the restored cells beside the new ones.
+    if (pub / "suites.json").exists():
+        reg_path = root / "suites.json"
+        reg = json.loads(reg_path.read_text()) if reg_path.exists() else {}
+        for key, args in json.loads((pub / "suites.json").read_text()).items():
+            if key in reg:
+                reg[key]["tasks"] = _union(reg[key]["tasks"], args["tasks"])
+                reg[key]["methods"] = _union(reg[key]["methods"], args["methods"])
+            else:
+                reg[key] = args
+        reg_path.write_text(json.dumps(reg, indent=2))
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("src", type=Path, help="the benchmark folder (anyview benchmark --out)")
-    ap.add_argument("dest", type=Path, help="where the copy goes, e.g. docs/results/table2_cpu")
+    ap.add_argument("src", type=Path, help="the benchmark folder (anyview benchmark --out); with --restore, the published copy")
+    ap.add_argument("dest", type=Path, help="where the copy goes, e.g. docs/results/table2_cpu; with --restore, the benchmark folder")
+    ap.add_argument("--restore", action="store_true", help="copy a published copy's finished results back into a benchmark folder")
     a = ap.parse_args(argv)
-    n = publish(a.src, a.dest)
+    n = restore(a.src, a.dest) if a.restore else publish(a.src, a.dest)
     print(f"copied {len(n)} files to {a.dest}", file=sys.stderr)
 
 

@@ -103,6 +103,24 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, tmp_path):
         assert (pub / link).exists(), link
     assert not list(pub.rglob("*.zarr")) and not list(pub.rglob("*.pt"))
 
+    # Restored into an empty folder (a new machine), the copy reports the same cells and needs no
+    # job: a done evaluation needs neither its checkpoint nor its store. Lose one evaluation and
+    # only what it needs is recomputed, its training from the store up, since no weights were kept.
+    from publish_benchmark import restore
+
+    fresh = tmp_path / "fresh"
+    restore(pub, fresh)
+    kw = {"tasks": ["lift_cube"], "methods": ["dp", "cal_dp"], "workers": 1, "progress": False}
+    assert run_benchmark("table2", tiny, fresh, dry_run=True, **kw)["todo"] == 0
+    run_benchmark("table2", tiny, fresh, report_only=True, **kw)
+    cells = lambda text: [ln for ln in text.splitlines() if ln.startswith(("| DP |", "| Cal. DP |", "| Cal. DP − DP"))]
+    assert cells((fresh / "results.md").read_text()) == cells(md) and len(cells(md)) == 5  # the two cells, two means, the margin
+    assert re.search(r"\| lift_cube \| — \| [0-9.]+, [0-9]+, [0-9.]+ \|", (fresh / "results.md").read_text())  # the store is not kept
+    assert not restore(pub, fresh)  # never overwrites what is there
+    lost = next(p for p in fresh.glob("jobs/*.json") if json.loads(p.read_text())["name"].startswith("cal_dp") and json.loads(p.read_text())["kind"] == "eval")
+    lost.unlink()
+    assert run_benchmark("table2", tiny, fresh, dry_run=True, **kw)["todo"] == 4  # store, DP, Cal. DP, its eval
+
     again = run_benchmark("table2", tiny, root, tasks=["lift_cube"], methods=["dp", "cal_dp"], workers=1, progress=False)
     assert again["todo"] == 0  # everything reused
 

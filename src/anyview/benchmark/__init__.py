@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from anyview.benchmark.jobs import Job, closure, run_job
+from anyview.benchmark.jobs import Job, closure, pending, run_job
 from anyview.benchmark.report import write_report
 from anyview.benchmark.suites import SCALES, SUITES, Table, build_suite
 from anyview.errors import BadConfigError
@@ -56,9 +56,10 @@ def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | No
         raise BadConfigError(f"--threads must be >= 1, got {threads}")
     root = Path(out)
     tables = build_suite(suite, scale, tasks, methods, workers, threads)  # refuses unknown names before anything is written
-    jobs = closure([c.job for t in tables for c in t.cells])
+    cells = [c.job for t in tables for c in t.cells]
+    jobs = closure(cells)
     if dry_run:
-        todo = [j for j in jobs if not j.done(root)]
+        todo = pending(cells, root)
         for j in todo:
             print(j.command(root))
         return {"todo": len(todo), "jobs": len(jobs), "ran": []}
@@ -77,7 +78,7 @@ def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | No
         write_report(root, _tables_of_registry(reg, workers))
 
     ran: list[dict] = []
-    todo: list[Job] = [] if report_only else [j for j in jobs if not j.done(root)]
+    todo: list[Job] = [] if report_only else pending(cells, root)
     if todo:
         from tqdm import tqdm
 

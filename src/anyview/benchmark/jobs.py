@@ -28,6 +28,9 @@ from pathlib import Path
 
 from anyview.errors import AnyviewError
 
+# Where a finished training's weights are (as train.load_checkpoint looks for them).
+CHECKPOINTS = ("stage2/checkpoints/last.pt", "stage1/checkpoints/last.pt", "checkpoints/last.pt")
+
 
 class JobFailedError(AnyviewError):
     """A benchmark job's command exited non-zero."""
@@ -126,7 +129,11 @@ class Job:
         if not s or s.get("status") != "done":
             return False
         out = self.path(root)
-        return (out / "eval_info.json").exists() if self.kind == "eval" else out.exists()
+        if self.kind == "eval":
+            return (out / "eval_info.json").exists()
+        if self.kind == "train":  # a published (restored) run folder holds its config, not its weights
+            return any((out / c).exists() for c in CHECKPOINTS)
+        return out.exists()
 
 
 def make_job(kind: str, name: str, config: dict, deps: tuple[Job, ...] = (), run_args: tuple[str, ...] = ()) -> Job:
@@ -134,12 +141,16 @@ def make_job(kind: str, name: str, config: dict, deps: tuple[Job, ...] = (), run
     return Job(kind, name, key, tuple(deps), tuple(run_args))
 
 
-def closure(jobs: list[Job]) -> list[Job]:
-    """Every job needed by ``jobs``, dependencies first, each once."""
-    seen: dict[str, Job] = {}
+def _walk(jobs: list[Job], stop=lambda j: False) -> list[Job]:
+    """``jobs`` and what they need, dependencies first, each once; below a job for which
+    ``stop`` holds the walk neither goes nor lists it."""
+    seen: dict[str, Job | None] = {}
 
     def visit(j: Job) -> None:
         if j.hash in seen:
+            return
+        if stop(j):
+            seen[j.hash] = None
             return
         for d in j.deps:
             visit(d)
@@ -147,7 +158,19 @@ def closure(jobs: list[Job]) -> list[Job]:
 
     for j in jobs:
         visit(j)
-    return list(seen.values())
+    return [j for j in seen.values() if j is not None]
+
+
+def closure(jobs: list[Job]) -> list[Job]:
+    """Every job needed by ``jobs``, dependencies first, each once."""
+    return _walk(jobs)
+
+
+def pending(jobs: list[Job], root: Path) -> list[Job]:
+    """The jobs still to run for ``jobs``, dependencies first: a done job needs nothing below it
+    (a finished evaluation does not need its checkpoint or store again), so results restored
+    from a published copy are not recomputed."""
+    return _walk(jobs, lambda j: j.done(root))
 
 
 def _write_json(path: Path, obj: dict) -> None:
@@ -176,7 +199,8 @@ def run_job(job: Job, root: Path, env: dict[str, str] | None = None) -> dict:
               "deps": [d.hash for d in job.deps], "output": str(out), "command": cmd, "log": str(log),
               "status": "running", "started": time.strftime("%Y-%m-%dT%H:%M:%S")}  # fmt: skip
     prev = job.status(root) or {}
-    spent = float(prev.get("wall_s", 0.0))  # attempts that failed
+    # Attempts that failed add to the time; a done job rerun because its output is gone starts anew.
+    spent = 0.0 if prev.get("status") == "done" else float(prev.get("wall_s", 0.0))
     if prev.get("status") == "running" and prev.get("started") and log.exists():
         # Killed mid-run (no wall time recorded): it ran until its log last changed.
         started = time.mktime(time.strptime(prev["started"], "%Y-%m-%dT%H:%M:%S"))

@@ -8,7 +8,6 @@ the training time measured around the training commands.
 from __future__ import annotations
 
 import csv
-import json
 import os
 import platform
 import time
@@ -17,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from anyview.benchmark.jobs import Job
-from anyview.benchmark.summary import summary_markdown
+from anyview.benchmark.summary import eval_info, summary_markdown
 from anyview.benchmark.suites import ABBREV, Table
 
 
@@ -44,9 +43,9 @@ def _train_seconds(job: Job, root: Path) -> float | None:
 
 
 def cell_result(job: Job, root: Path) -> dict | None:
-    if not job.done(root):
+    info = eval_info(job, root)
+    if info is None:
         return None
-    info = json.loads((job.path(root) / "eval_info.json").read_text())
     a = info["aggregated"]
     est = [r["calib_estimate_error"]["last"] for r in info["per_episode"] if "calib_estimate_error" in r]
     extra = {}

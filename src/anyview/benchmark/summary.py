@@ -21,12 +21,17 @@ from anyview.benchmark.suites import LABEL, Table
 N_BOOT = 10_000
 
 
-def _successes(job: Job, root: Path) -> dict[int, bool] | None:
-    """seed -> success of a finished evaluation."""
+def eval_info(job: Job, root: Path) -> dict | None:
+    """A finished evaluation's eval_info.json, or None while it is not done."""
     if not job.done(root):
         return None
-    info = json.loads((job.path(root) / "eval_info.json").read_text())
-    return {int(r["seed"]): bool(r["success"]) for r in info["per_episode"]}
+    return json.loads((job.path(root) / "eval_info.json").read_text())
+
+
+def _successes(job: Job, root: Path) -> dict[int, bool] | None:
+    """seed -> success of a finished evaluation."""
+    info = eval_info(job, root)
+    return None if info is None else {int(r["seed"]): bool(r["success"]) for r in info["per_episode"]}
 
 
 def paired_margin(a: dict[str, dict[int, bool]], b: dict[str, dict[int, bool]], seed: int = 0) -> dict:
@@ -73,11 +78,19 @@ def training_cost(run: Job, root: Path) -> dict | None:
     s = run.status(root) or {}
     out = run.path(root)
     stage = out / "stage2" if (out / "stage2" / "metrics.jsonl").exists() else out
-    if "wall_s" not in s or not (stage / "metrics.jsonl").exists():
+    if "wall_s" not in s or not (out / "config.yaml").exists():
         return None
-    lines = [ln for ln in (stage / "metrics.jsonl").read_text().splitlines() if ln.strip()]
-    steps = max(int(json.loads(ln)["step"]) for ln in lines) if lines else 0
-    batch = int((yaml.safe_load((out / "config.yaml").read_text()) or {}).get("batch_size", 0))
+    cfg = yaml.safe_load((out / "config.yaml").read_text()) or {}
+    if (stage / "metrics.jsonl").exists():
+        lines = [ln for ln in (stage / "metrics.jsonl").read_text().splitlines() if ln.strip()]
+        steps = max(int(json.loads(ln)["step"]) for ln in lines) if lines else 0
+    elif cfg.get("max_steps"):
+        # A run published before its metrics were kept: at these scales the step cap, not the
+        # epoch count, ends every stage.
+        steps = int(cfg["max_steps"])
+    else:
+        return None
+    batch = int(cfg.get("batch_size", 0))
     return {"train_s": float(s["wall_s"]), "steps": steps, "samples_per_s": steps * batch / max(float(s["wall_s"]), 1e-9)}
 
 

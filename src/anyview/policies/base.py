@@ -134,6 +134,17 @@ class PolicyConfig:
         return cls(**d)
 
 
+def aux_target_key(config: PolicyConfig, auto: str) -> str:
+    """The batch key the auxiliary object head is trained on (``object_cam`` or ``object_base``),
+    for ``policy.aux_object_frame``; ``auto``: the frame the policy's features live in."""
+    from anyview.errors import BadConfigError
+
+    frame = config.aux_object_frame
+    if frame not in ("auto", "camera", "base"):
+        raise BadConfigError(f"policy.aux_object_frame must be auto, camera or base, got {frame!r}")
+    return "object_cam" if (auto if frame == "auto" else frame) == "camera" else "object_base"
+
+
 class Policy(nn.Module, abc.ABC):
     """The contract between a policy and the trainer / evaluator."""
 

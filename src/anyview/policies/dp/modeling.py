@@ -16,7 +16,7 @@ from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
 from anyview.nn.encoders import CropAugment, ObsEncoder, RgbdEncoder, StateMLP, resnet18_gn, small_cnn
 from anyview.nn.unet1d import ConditionalUnet1D
-from anyview.policies.base import Policy, PolicyConfig
+from anyview.policies.base import Policy, PolicyConfig, aux_target_key
 from anyview.policies.objectives import DiffusionObjective, FlowObjective, Objective
 
 ENCODERS = {"small_cnn": small_cnn, "resnet18_gn": resnet18_gn}
@@ -78,7 +78,7 @@ class DiffusionPolicy(Policy):
             n_groups=config.n_groups,
         )
         self.aux_head: nn.Linear | None = None
-        self.aux_key = "object_" + ("cam" if self._aux_frame(config) == "camera" else "base")
+        self.aux_key = aux_target_key(config, self.AUX_AUTO_FRAME)
         if config.aux_object_weight > 0:
             dim = getattr(self.obs_encoder, "image_feature_dim", None)
             if dim is None:
@@ -88,12 +88,6 @@ class DiffusionPolicy(Policy):
     # --- hooks the calibration and point-map variants override ---------------------------------
 
     AUX_AUTO_FRAME = "camera"  # the auxiliary head's frame under aux_object_frame=auto
-
-    def _aux_frame(self, config: PolicyConfig) -> str:
-        frame = config.aux_object_frame
-        if frame not in ("auto", "camera", "base"):
-            raise BadConfigError(f"policy.aux_object_frame must be auto, camera or base, got {frame!r}")
-        return self.AUX_AUTO_FRAME if frame == "auto" else frame
 
     def _make_obs_encoder(self, config: PolicyConfig) -> nn.Module:
         return make_obs_encoder(config)

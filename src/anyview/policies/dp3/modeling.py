@@ -35,7 +35,7 @@ from anyview.errors import BadConfigError
 from anyview.geometry import depth_to_base_points
 from anyview.nn.encoders import StateMLP
 from anyview.nn.unet1d import ConditionalUnet1D
-from anyview.policies.base import Policy, PolicyConfig
+from anyview.policies.base import Policy, PolicyConfig, aux_target_key
 from anyview.policies.objectives import DiffusionObjective, NetFn, randn
 
 # ---------------------------------------------------------------- geometry (torch, batched)
@@ -181,9 +181,7 @@ class DP3Policy(Policy):
         )
         # Sim-only auxiliary loss (policy.aux_object_weight): the newest cloud's feature predicts the
         # task objects. The cloud is in the base frame, so auto means base, as for pm_dp.
-        if c.aux_object_frame not in ("auto", "camera", "base"):
-            raise BadConfigError(f"policy.aux_object_frame must be auto, camera or base, got {c.aux_object_frame!r}")
-        self.aux_key = "object_cam" if c.aux_object_frame == "camera" else "object_base"
+        self.aux_key = aux_target_key(c, "base")
         self.aux_head = nn.Linear(self.point_encoder.out_dim, c.aux_object_dim) if c.aux_object_weight > 0 else None
 
     def point_clouds(self, batch: dict[str, Tensor]) -> Tensor:
