@@ -58,15 +58,19 @@ def restore(pub: Path, root: Path) -> list[Path]:
     """Put a published copy's finished results back into the benchmark folder ``root``."""
     if not (pub / "results.md").exists() or not (pub / "jobs").is_dir():
         raise SystemExit(f"error: {pub} is not a published benchmark (no results.md and jobs/)")
-    files = []
+    files, done = [], set()
     for m in sorted((pub / "jobs").glob("*.json")):
         try:
             rec = json.loads(m.read_text())
         except json.JSONDecodeError:
             raise SystemExit(f"error: {m} is not valid JSON") from None
-        if rec.get("status") == "done":  # a cell cut short stays to be run
+        if rec.get("status") == "done":  # a job cut short stays to be run, from nothing
             files.append(m)
-    files += sorted((pub / "evals").glob("*/*")) + sorted(f for f in (pub / "runs").rglob("*") if f.is_file())
+            done.add(m.stem)
+    for kind in ("evals", "runs"):  # folders are <name>-<hash>
+        for folder in sorted((pub / kind).glob("*")):
+            if folder.name.rsplit("-", 1)[-1] in done:
+                files += sorted(f for f in folder.rglob("*") if f.is_file())
     out = []
     for f in files:
         to = root / f.relative_to(pub)

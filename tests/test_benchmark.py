@@ -177,3 +177,27 @@ def test_paired_margin_is_episode_by_episode_and_its_interval_is_stable():
     same = paired_margin(a, a)
     assert same["margin"] == 0.0 and same["ci95_low"] == same["ci95_high"] == 0.0
     assert paired_margin(a, {})["margin"] is None
+
+
+def test_restore_brings_back_finished_jobs_only_and_overwrites_nothing(tmp_path):
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    from publish_benchmark import restore
+
+    pub, root = tmp_path / "pub", tmp_path / "root"
+    for rel, text in {
+        "results.md": "# r", "jobs/aaaaaaaaaa.json": '{"status": "done"}', "jobs/bbbbbbbbbb.json": '{"status": "running"}',
+        "evals/dp-t-aaaaaaaaaa/eval_info.json": "{}", "runs/dp-t-bbbbbbbbbb/config.yaml": "a: 1",
+        "suites.json": '{"table2:cpu": {"suite": "table2", "scale": "cpu", "tasks": ["t"], "methods": ["pm_dp"]}}',
+    }.items():  # fmt: skip
+        (pub / rel).parent.mkdir(parents=True, exist_ok=True)
+        (pub / rel).write_text(text)
+    (root / "evals/dp-t-aaaaaaaaaa").mkdir(parents=True)
+    (root / "evals/dp-t-aaaaaaaaaa/eval_info.json").write_text('{"mine": 1}')
+    (root / "suites.json").write_text('{"table2:cpu": {"suite": "table2", "scale": "cpu", "tasks": ["u"], "methods": ["dp"]}}')
+    got = {p.relative_to(root).as_posix() for p in restore(pub, root)}
+    assert got == {"jobs/aaaaaaaaaa.json"}  # the running job's run folder stays out; the live eval is kept
+    assert json.loads((root / "evals/dp-t-aaaaaaaaaa/eval_info.json").read_text()) == {"mine": 1}
+    reg = json.loads((root / "suites.json").read_text())["table2:cpu"]
+    assert reg["tasks"] == ["u", "t"] and reg["methods"] == ["dp", "pm_dp"]
+    with pytest.raises(SystemExit, match="not a published benchmark"):
+        restore(tmp_path / "nothing", root)

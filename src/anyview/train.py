@@ -340,7 +340,9 @@ def train_stage(
         if main:
             save_checkpoint(path, state(rngs))
 
-    log = (run / "metrics.jsonl").open("a") if main else None
+    # A run starting from step 0 replaces whatever metrics a folder holds without weights (an
+    # attempt killed before its first checkpoint, a published copy's restored metrics).
+    log = (run / "metrics.jsonl").open("a" if step > 0 else "w") if main else None
     tb = _tensorboard(tb_dir if tb_dir is not None else run / "tb") if main else None
     policy.train()
     bar = tqdm(total=total, initial=step, desc=desc, unit="step", disable=not (progress and main))
