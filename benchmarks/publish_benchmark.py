@@ -48,12 +48,6 @@ def publish(src: Path, dest: Path) -> list[Path]:
     return out
 
 
-def _union(a, b):
-    if a is None or b is None:
-        return None  # one side asked for the suite's defaults: all of them
-    return a + [x for x in b if x not in a]
-
-
 def restore(pub: Path, root: Path) -> list[Path]:
     """Put a published copy's finished results back into the benchmark folder ``root``."""
     if not (pub / "results.md").exists() or not (pub / "jobs").is_dir():
@@ -81,15 +75,10 @@ def restore(pub: Path, root: Path) -> list[Path]:
         out.append(to)
     # What was asked of each suite, so the report shows the restored cells beside the new ones.
     if (pub / "suites.json").exists():
-        reg_path = root / "suites.json"
-        reg = json.loads(reg_path.read_text()) if reg_path.exists() else {}
-        for key, args in json.loads((pub / "suites.json").read_text()).items():
-            if key in reg:
-                reg[key]["tasks"] = _union(reg[key]["tasks"], args["tasks"])
-                reg[key]["methods"] = _union(reg[key]["methods"], args["methods"])
-            else:
-                reg[key] = args
-        reg_path.write_text(json.dumps(reg, indent=2))
+        from anyview.benchmark import register
+
+        root.mkdir(parents=True, exist_ok=True)
+        register(root, json.loads((pub / "suites.json").read_text()))
     return out
 
 

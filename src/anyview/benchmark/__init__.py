@@ -16,7 +16,7 @@ from anyview.benchmark.report import write_report
 from anyview.benchmark.suites import SCALES, SUITES, Table, build_suite
 from anyview.errors import BadConfigError
 
-__all__ = ["SCALES", "SUITES", "build_suite", "run_benchmark", "run_cli"]
+__all__ = ["SCALES", "SUITES", "build_suite", "register", "run_benchmark", "run_cli"]
 
 
 def _union(a: list[str] | None, b: list[str] | None) -> list[str] | None:
@@ -33,6 +33,21 @@ def _registry(root: Path) -> dict:
         return json.loads(p.read_text())
     except json.JSONDecodeError:
         raise BadConfigError(f"{p} is not valid JSON; delete it to start the report afresh") from None
+
+
+def register(root: Path, asked: dict) -> dict:
+    """Add what was asked of each suite (``suites.json``'s entries: suite:scale -> its suite, scale,
+    tasks and methods) to the folder's registry, the union with what it already holds; returns
+    the registry written."""
+    reg = _registry(root)
+    for key, args in asked.items():
+        prev = reg.get(key)
+        reg[key] = {**args, "tasks": _union(prev["tasks"], args["tasks"]) if prev else args["tasks"],
+                    "methods": _union(prev["methods"], args["methods"]) if prev else args["methods"]}  # fmt: skip
+    tmp = root / "suites.json.tmp"
+    tmp.write_text(json.dumps(reg, indent=2))
+    tmp.replace(root / "suites.json")
+    return reg
 
 
 def _tables_of_registry(reg: dict, workers: int) -> dict[str, tuple[dict, list[Table]]]:
@@ -64,15 +79,7 @@ def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | No
             print(j.command(root))
         return {"todo": len(todo), "jobs": len(jobs), "ran": []}
     root.mkdir(parents=True, exist_ok=True)
-    reg = _registry(root)
-    key = f"{suite}:{scale}"
-    prev = reg.get(key)
-    reg[key] = {"suite": suite, "scale": scale,
-                "tasks": _union(prev["tasks"], tasks) if prev else tasks,
-                "methods": _union(prev["methods"], methods) if prev else methods}  # fmt: skip
-    tmp = root / "suites.json.tmp"
-    tmp.write_text(json.dumps(reg, indent=2))
-    tmp.replace(root / "suites.json")
+    reg = register(root, {f"{suite}:{scale}": {"suite": suite, "scale": scale, "tasks": tasks, "methods": methods}})
 
     def report() -> None:
         write_report(root, _tables_of_registry(reg, workers))

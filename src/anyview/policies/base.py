@@ -17,6 +17,7 @@ from torch import nn
 
 from anyview.config_types import check_types
 from anyview.data.dataset import Normalizer
+from anyview.errors import BadConfigError
 
 
 @dataclass
@@ -137,8 +138,6 @@ class PolicyConfig:
 def aux_target_key(config: PolicyConfig, auto: str) -> str:
     """The batch key the auxiliary object head is trained on (``object_cam`` or ``object_base``),
     for ``policy.aux_object_frame``; ``auto``: the frame the policy's features live in."""
-    from anyview.errors import BadConfigError
-
     frame = config.aux_object_frame
     if frame not in ("auto", "camera", "base"):
         raise BadConfigError(f"policy.aux_object_frame must be auto, camera or base, got {frame!r}")
