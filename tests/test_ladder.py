@@ -104,7 +104,8 @@ def test_swap_probe_sees_a_policy_that_reads_its_images():
     from anyview.evaluation.probes import swap_probe
 
     class Ds:
-        def __init__(self):
+        def __init__(self, calib_level: bool = False):
+            self.calib_level = calib_level  # the calibration carries the episode's level too
             self.ep_start, self.ep_end = np.array([0, 5]), np.array([5, 10])
             self.frame_episode = np.repeat([0, 1], 5)
 
@@ -115,7 +116,8 @@ def test_swap_probe_sees_a_policy_that_reads_its_images():
             e = int(self.frame_episode[t])
             level = 0.1 * (e + 1)
             return {"rgb": torch.full((2, 3, 4, 4), 100 * (e + 1), dtype=torch.uint8), "depth": torch.zeros(2, 1, 4, 4),
-                    "state": torch.zeros(2, 9), "action": torch.full((4, 9), level), "calib": torch.zeros(7)}  # fmt: skip
+                    "state": torch.zeros(2, 9), "action": torch.full((4, 9), level),
+                    "calib": torch.full((7,), level if self.calib_level else 0.0)}  # fmt: skip
 
     ident = SimpleNamespace(normalize=lambda k, x: x, unnormalize=lambda k, x: x)
 
@@ -128,6 +130,17 @@ def test_swap_probe_sees_a_policy_that_reads_its_images():
 
     r = swap_probe(ImagePolicy(), Ds())
     assert r["true_median_mm"] < 1e-3 and r["swapped_median_mm"] > 100 and r["frozen_median_mm"] < 1e-3
+    assert "calib_swap_ratio_median" not in r  # it is not told a calibration
+
+    class CalibPolicy:  # a cal_dp whose chunk is its calibration's first number
+        normalizer = ident
+        config = SimpleNamespace(policy="cal_dp", cal_mode="standard")
+
+        def predict_action(self, obs, generator=None):
+            return obs["calib"][:, :1, None].expand(-1, 4, 9)
+
+    r = swap_probe(CalibPolicy(), Ds(calib_level=True))
+    assert r["true_median_mm"] < 1e-3 and r["calib_swapped_median_mm"] > 100 and r["swapped_median_mm"] < 1e-3
 
 
 @pytest.fixture(scope="module")

@@ -184,6 +184,50 @@ def test_calib_noise_changes_the_loss_not_the_prediction(normalizer: Normalizer)
     assert torch.equal(predict(clean, batch), predict(noisy, batch))
 
 
+def test_rot6d_input_is_the_same_for_q_and_minus_q(normalizer: Normalizer) -> None:
+    # q and -q are one camera: the quaternion twin reads them as two, the rot6d twin as one.
+    batch = make_batch()
+    flipped = dict(batch, calib=torch.cat([batch["calib"][:, :3], -batch["calib"][:, 3:]], dim=-1))
+    dp = build(normalizer)
+    six = stage2(normalizer, dp, cal_fusion="add", cal_input="rot6d")
+    assert torch.allclose(predict(six, batch), predict(six, flipped), atol=1e-5)
+    quat = stage2(normalizer, dp, cal_fusion="add")
+    assert not torch.allclose(predict(quat, batch), predict(quat, flipped), atol=1e-3)
+    # ... and it still reads the calibration: another camera position changes the prediction.
+    moved = dict(batch, calib=batch["calib"] + torch.tensor([0.5, 0, 0, 0, 0, 0, 0]))
+    assert not torch.allclose(predict(six, batch), predict(six, moved), atol=1e-3)
+
+
+def test_cal_aux_head_trains_the_twin_towards_base_frame_objects(normalizer: Normalizer) -> None:
+    dp = build(normalizer)
+    cal = stage2(normalizer, dp, cal_aux_weight=1.0, aux_object_dim=3)
+    assert cal.cal_aux_head is not None and cal.cal_aux_head.weight.requires_grad
+    batch = dict(make_batch(), object_base=torch.randn(B, 3, generator=torch.Generator().manual_seed(5)))
+    plain = stage2(normalizer, dp)
+    g = torch.Generator().manual_seed(3)
+    extra = cal.train().compute_loss(batch, generator=g).item() - plain.train().compute_loss(batch, generator=torch.Generator().manual_seed(3)).item()  # fmt: skip
+    assert extra > 0  # the head's MSE on top of the same diffusion loss
+    # One step: behind closed zero gates only the head's gradient can reach the twin decoder.
+    def twin_moved(policy) -> bool:
+        train_steps(policy, batch, 1)
+        return any(not torch.equal(a, b) for a, b in zip(policy.cal_decoder.parameters(), dp.unet.decoder_modules.parameters()))
+
+    assert twin_moved(cal)
+    assert not twin_moved(stage2(normalizer, dp))
+    # At inference it adds nothing: the zero-gated policy still starts as the DP.
+    fresh = stage2(normalizer, dp, cal_aux_weight=1.0, aux_object_dim=3)
+    assert torch.equal(predict(fresh, make_batch()), predict(dp, make_batch()))
+
+
+def test_bad_calibration_input_settings_are_refused(normalizer: Normalizer) -> None:
+    with pytest.raises(UnknownNameError, match="calibration input"):
+        build(normalizer, policy="cal_dp", cal_input="euler")
+    with pytest.raises(BadConfigError, match="does not fit"):
+        build(normalizer, policy="cal_dp", cal_input="rot6d", action_dim=8)
+    with pytest.raises(BadConfigError, match="cal_aux_weight"):
+        build(normalizer, policy="cal_dp", cal_aux_weight=-1.0)
+
+
 def test_make_policy_rejects_unknown_name(normalizer: Normalizer) -> None:
     with pytest.raises(UnknownNameError, match="policy"):
         make_policy(replace(BASE, policy="nope"), normalizer)

@@ -165,7 +165,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         n_action_steps=args.n_action_steps, workers=args.workers, videos=args.videos, image_size=args.image_size,
         use_ema=not args.no_ema, sampler=args.sampler, inference_steps=args.inference_steps,
         estimator=args.estimator if args.server else _estimator(args),
-        server=args.server, token_file=args.token_file, calib=args.calib,
+        server=args.server, token_file=args.token_file, calib=args.calib, in_sample=args.in_sample,
     )  # fmt: skip
     info = evaluate(cfg, args.out)
     a = info["aggregated"]
@@ -341,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "told: the simulator's exact one (plus --calib-noise), or --estimator's estimate from the frames and "
                    "the robot state, with no calibration given (default: exact)")  # fmt: skip
     s.add_argument("--estimator", help="with --calib estimated: a calibration-estimator run (`anyview train --policy calib_est`)")
+    s.add_argument("--in-sample", action="store_true", help="diagnostic: evaluate on the training store's own scenes, its validation episodes among them "
+                   "(every seed must be one of its seeds, e.g. --seed 0); the generalisation gap against unseen seeds. "
+                   "eval_info.json records in_sample: true")  # fmt: skip
     s.set_defaults(func=cmd_eval)
 
     s = sub.add_parser(

@@ -436,7 +436,7 @@ def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, ca
     p = cfg.policy
     ds = FreeViewDataset(
         dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical, privileged=p.privileged,
-        object_target=p.aux_object_weight > 0,
+        object_target=p.aux_object_weight > 0 or p.cal_aux_weight > 0,
     )
     if ds.rgb.shape[1] != p.image_size:
         raise BadConfigError(f"{dataset} has {ds.rgb.shape[1]} px images; the policy expects image_size={p.image_size}")
@@ -456,6 +456,11 @@ def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainCo
         raise BadConfigError(f"policy.aux_object_weight must be >= 0, got {w}")
     if cfg.policy.aux_objects not in ("all", "first"):
         raise BadConfigError(f"policy.aux_objects must be all or first, got {cfg.policy.aux_objects!r}")
+    cw = cfg.policy.cal_aux_weight
+    if cw < 0 or (cw > 0 and policy_name not in ("cal_dp", "cal_fp")):
+        raise BadConfigError(f"policy.cal_aux_weight={cw:g}: it must be >= 0, and it is the twin's head of cal_dp / cal_fp")
+    if cw > 0 and not has_object_state(open_store(dataset, check_values=False)):
+        raise BadConfigError(f"policy.cal_aux_weight needs the simulator's object poses; {dataset} has no data/object_state")
     if w == 0:
         return cfg
     why = None
@@ -586,7 +591,7 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"))  # STN: canonical frames
     if cfg.policy.privileged:  # state = 9-D robot state + the store's K object-pose values
         cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
-    if cfg.policy.aux_object_weight > 0:  # the head's width: 3 per object it predicts
+    if cfg.policy.aux_object_weight > 0 or cfg.policy.cal_aux_weight > 0:  # the heads' width: 3 per object
         n = int(ds.object_cam.shape[1]) if cfg.policy.aux_objects == "all" else 3
         cfg = replace(cfg, policy=replace(cfg.policy, aux_object_dim=n))
     normalizer: Normalizer = ds.normalizer

@@ -8,7 +8,9 @@ store they are also unseen viewpoints), with fixed sampling noise:
   *another* episode (same time step, so the same arm pose but another cube and viewpoint),
   and with the history frozen (the current frame repeated, as at an episode's start). A policy
   that reads the scene from its images must lose accuracy when they are swapped (ratio >> 1);
-  one that replays the motion in its state history does not (the "copycat" failure).
+  one that replays the motion in its state history does not (the "copycat" failure). For a
+  policy told the calibration (cal_dp, cal_fp), also with only the *calibration* of the other
+  episode: a twin that reads its calibration must lose accuracy then (calib_swap_ratio >> 1).
 - **grasp**: the error of the chunk predicted at the grasp step (the first action that closes
   the fingers): where a pick succeeds or fails.
 - **linear**: ridge regression from the frozen image features of each episode's first frame to
@@ -77,6 +79,10 @@ def swap_probe(policy, ds, seed: int = 0, batch: int = 64) -> dict:
     other = (e + 1) % n_ep
     swap_idx = np.minimum(ds.ep_start[other] + t, ds.ep_end[other] - 1)
     errs = {"true": [], "swapped": [], "frozen": []}
+    pc = getattr(policy, "config", None)
+    reads_calib = pc is not None and pc.policy in ("cal_dp", "cal_fp") and pc.cal_mode != "random_input"
+    if reads_calib:
+        errs["calib_swapped"] = []
     gs = {k: torch.Generator().manual_seed(seed) for k in errs}  # the same noise for each variant
     for i in range(0, len(ds), batch):
         sl = list(range(i, min(len(ds), i + batch)))
@@ -87,11 +93,15 @@ def swap_probe(policy, ds, seed: int = 0, batch: int = 64) -> dict:
         errs["swapped"].append(_pos_err(policy, bs, gs["swapped"]))
         bf = {k: (v[:, -1:].expand_as(v).contiguous() if k in ("rgb", "depth", "state") else v) for k, v in b.items()}
         errs["frozen"].append(_pos_err(policy, bf, gs["frozen"]))
+        if reads_calib:
+            errs["calib_swapped"].append(_pos_err(policy, dict(b, calib=sw["calib"]), gs["calib_swapped"]))
     out = {}
     for k, v in errs.items():
         d = np.concatenate(v).mean(1) * 1000
         out[f"{k}_median_mm"], out[f"{k}_mean_mm"] = float(np.median(d)), float(d.mean())
     out["swap_ratio_median"] = out["swapped_median_mm"] / max(out["true_median_mm"], 1e-9)
+    if reads_calib:
+        out["calib_swap_ratio_median"] = out["calib_swapped_median_mm"] / max(out["true_median_mm"], 1e-9)
     out["windows"] = len(ds)
     return out
 

@@ -50,6 +50,9 @@ class EvalConfig:
     server: str | None = None  # ws://HOST:PORT of `anyview serve`: evaluate the served policy
     token_file: str | None = None  # the server's --token-file
     calib: str = "exact"  # exact | estimated; with ``server``, estimated uses the server's --estimator
+    # Evaluate on the training store's own scenes (cameras and object placements) on purpose: the
+    # in-sample half of a generalisation gap. Never a Table cell; eval_info.json says so.
+    in_sample: bool = False
     extra: dict = field(default_factory=dict)
 
 
@@ -186,7 +189,13 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
     if data.get("task") and data["task"] != cfg.task:
         raise BadConfigError(f"{cfg.checkpoint} was trained on task {data['task']!r}, not {cfg.task!r}")
     overlap = sorted(set(seeds) & set(data.get("seeds", [])))
-    if overlap:
+    if cfg.in_sample and len(overlap) < len(seeds):
+        outside = sorted(set(seeds) - set(overlap))
+        raise BadConfigError(
+            f"--in-sample evaluates training scenes only, but {len(outside)} seeds are not in the store "
+            f"(first {outside[0]}; the store used {min(data.get('seeds') or [0])}-{max(data.get('seeds') or [0])})"
+        )
+    if overlap and not cfg.in_sample:
         shown = ", ".join(map(str, overlap[:8])) + (" ..." if len(overlap) > 8 else "")
         raise BadConfigError(
             f"evaluation seeds overlap the training store's scene seeds ({len(overlap)} shared: {shown}); "
@@ -289,6 +298,7 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "sampler": cfg.sampler,  # None: the policy's trained setting
         "inference_steps": cfg.inference_steps,
         "calib_source": "estimated" if cfg.estimator or cfg.calib == "estimated" else "exact",
+        "in_sample": cfg.in_sample,  # True: the training scenes themselves, not unseen ones
         "background_removal": desc.get("background_removal", "none"),  # the checkpoint's setting
         "privileged": desc.get("privileged", False),  # sim-only object poses in the policy's state
         "estimator": cfg.estimator,

@@ -63,6 +63,13 @@ class PolicyConfig:
     calib_noise_schedule: str = "constant"
     calib_noise_clean: float = 0.5
     calib_noise_ramp: float = 0.5
+    # What the twin reads of the calibration: quat (the paper: [t, q] zero-padded) or rot6d ([t] and
+    # the first two columns of R, 9 numbers: continuous, where q and -q, the same camera, differ).
+    cal_input: str = "quat"
+    # Sim-only (0 = off): in stage 2 a linear head on the twin's last decoder level predicts the
+    # task objects' base-frame positions. The image features say where an object is in the camera;
+    # this asks the twin to turn that into the base frame, which takes the calibration.
+    cal_aux_weight: float = 0.0
     # BC-T (robomimic BC-Transformer). Defaults are cpu-sized; robomimic's / paper size: width 512,
     # 6 layers, 8 heads (a smaller 256 / 4 / 4 also fits a GPU well).
     bct_width: int = 128  # transformer token width

@@ -7,6 +7,10 @@ prediction. With ``cal_fusion="zero_gate"`` each twin level passes a zero-initia
 first (ControlNet's zero convolution): at the start of stage 2 the policy is exactly the stage-1
 DP, so training starts from its behaviour instead of from a perturbed one. ``"add"`` is the
 paper's plain addition. With the flow objective the same module is Cal. FP.
+
+Two levers of ours, both off by default (the paper's design): ``cal_input="rot6d"`` gives the
+twin [t, R's first two columns] instead of [t, q], and ``cal_aux_weight`` trains a linear head
+on the twin's last decoder level to say where the task objects are in the base frame.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from torch.nn import functional as F
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
+from anyview.nn.pose import quat_to_mat
 from anyview.nn.unet1d import FilmCache, UnetCondCache
 from anyview.policies.base import PolicyConfig
 from anyview.policies.dp.modeling import DiffusionPolicy
@@ -27,6 +32,7 @@ from anyview.policies.objectives import randn
 NOISE_SCHEDULES = ("constant", "curriculum")
 CAL_MODES = ("standard", "from_scratch", "no_freeze", "random_input")
 CAL_FUSIONS = ("zero_gate", "add")
+CAL_INPUTS = {"quat": 7, "rot6d": 9}  # the twin's input width per calibration representation
 
 
 def _level_channels(down_dims: tuple[int, ...]) -> list[int]:
@@ -41,8 +47,13 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             raise UnknownNameError("calibration mode", config.cal_mode, CAL_MODES)
         if config.cal_fusion not in CAL_FUSIONS:
             raise UnknownNameError("calibration fusion", config.cal_fusion, CAL_FUSIONS)
-        if config.calib_dim > config.action_dim:
-            raise BadConfigError(f"calib_dim {config.calib_dim} does not fit in action_dim {config.action_dim}")
+        if config.cal_input not in CAL_INPUTS:
+            raise UnknownNameError("calibration input", config.cal_input, tuple(CAL_INPUTS))
+        width = config.calib_dim if config.cal_input == "quat" else CAL_INPUTS[config.cal_input]
+        if width > config.action_dim:
+            raise BadConfigError(f"the {config.cal_input} calibration ({width} numbers) does not fit in action_dim {config.action_dim}")
+        if config.cal_aux_weight < 0:
+            raise BadConfigError(f"cal_aux_weight must be >= 0, got {config.cal_aux_weight}")
         if config.calib_noise < 0:
             raise BadConfigError(f"calib_noise must be >= 0, got {config.calib_noise}")
         if config.calib_noise_schedule not in NOISE_SCHEDULES:
@@ -58,6 +69,10 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         if config.cal_fusion == "zero_gate":
             self.cal_gates = nn.ModuleList(nn.Conv1d(c, c, 1) for c in _level_channels(config.down_dims))
             self._zero_gates()
+        self.cal_aux_head: nn.Linear | None = None
+        if config.cal_aux_weight > 0:
+            self.cal_aux_head = nn.Linear(config.down_dims[0], config.aux_object_dim)
+        self._twin_last: Tensor | None = None  # the twin's last level of the latest training forward
 
     def _zero_gates(self) -> None:
         if self.cal_gates is not None:
@@ -72,7 +87,7 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         """Take a trained DP's weights; the twin decoder restarts as a copy of U's decoder."""
         result = self.load_state_dict(dp_state_dict, strict=False)
         # The twin's parts are new here; so is an auxiliary object head the stage-1 DP trained without.
-        own = ("cal_decoder.", "cal_gates.", "aux_head.")
+        own = ("cal_decoder.", "cal_gates.", "cal_aux_head.", "aux_head.")
         missing = [k for k in result.missing_keys if not k.startswith(own)]
         if missing or result.unexpected_keys:
             raise BadConfigError(
@@ -86,6 +101,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         mods: list[nn.Module] = [self.cal_decoder, self.unet.final_modules]
         if self.cal_gates is not None:
             mods.append(self.cal_gates)
+        if self.cal_aux_head is not None:
+            mods.append(self.cal_aux_head)
         return mods
 
     def start_stage2(self) -> None:
@@ -108,6 +125,9 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         elif training and self.config.calib_noise > 0:
             noise = randn(tuple(calib.shape), generator, calib.device)
             calib = calib + self.noise_std(calib.shape[0], generator, calib.device)[:, None] * noise
+        if self.config.cal_input == "rot6d":
+            rot = quat_to_mat(calib[:, 3:7])
+            calib = torch.cat([calib[:, :3], rot[..., 0], rot[..., 1]], dim=-1)
         padded = F.pad(calib, (0, self.config.action_dim - calib.shape[-1]))
         return padded[:, None, :].expand(-1, self.config.horizon, -1)
 
@@ -135,6 +155,18 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         _, levels = self.cal_decoder(
             self.unet.encode(context, t, cond, unet_cache), return_levels=True, cache=cal_cache
         )
+        if self.cal_aux_head is not None and self.training:
+            self._twin_last = levels[-1]  # read by compute_loss; the diffusion loss calls _net once
         if self.cal_gates is not None:
             levels = [gate(level) for gate, level in zip(self.cal_gates, levels)]
         return self.unet.final(self.unet.decode(enc, residuals=levels, cache=unet_cache))
+
+    def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+        self._twin_last = None
+        loss = super().compute_loss(batch, generator)
+        if self.cal_aux_head is not None and self._twin_last is not None:
+            pred = self.cal_aux_head(self._twin_last.mean(-1))  # [B, C, T] -> [B, C]: over the horizon
+            target = batch["object_base"][:, : pred.shape[1]].float()
+            loss = loss + self.config.cal_aux_weight * F.mse_loss(pred, target)
+            self._twin_last = None
+        return loss
