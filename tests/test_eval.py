@@ -98,6 +98,15 @@ def test_refuses_overlapping_seeds_and_wrong_task(trained, tmp_path):
     assert not (tmp_path / "a").exists()  # refused before anything was written
 
 
+def test_in_sample_evaluates_the_training_scenes_only(trained, tmp_path):
+    # The store holds seeds 0 and 1: --in-sample takes exactly those, and says so in eval_info.
+    info = evaluate(EvalConfig(str(trained), "lift_cube", episodes=2, seed=0, in_sample=True, workers=1), tmp_path / "in", progress=False)
+    assert info["in_sample"] is True and info["seeds"] == [0, 1]
+    with pytest.raises(AnyviewError, match="--in-sample evaluates training scenes only.*first 2"):
+        evaluate(EvalConfig(str(trained), "lift_cube", episodes=3, seed=0, in_sample=True), tmp_path / "out", progress=False)
+    assert not (tmp_path / "out").exists()
+
+
 def test_sampler_override_changes_sampling_not_weights(trained):
     from anyview.train import load_policy
 
