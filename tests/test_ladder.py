@@ -101,7 +101,7 @@ def test_swap_probe_sees_a_policy_that_reads_its_images():
     freezing the history does not (it has no state input)."""
     from types import SimpleNamespace
 
-    from anyview.evaluation.probes import swap_probe
+    from anyview.evaluation.probes import swap_probe, twin_probe
 
     class Ds:
         def __init__(self, calib_level: bool = False):
@@ -141,6 +141,20 @@ def test_swap_probe_sees_a_policy_that_reads_its_images():
 
     r = swap_probe(CalibPolicy(), Ds(calib_level=True))
     assert r["true_median_mm"] < 1e-3 and r["calib_swapped_median_mm"] > 100 and r["swapped_median_mm"] < 1e-3
+
+    class TwinDs(Ds):  # the object sits where the episode's calibration says
+        def __getitem__(self, t):
+            item = super().__getitem__(t)
+            return dict(item, object_base=item["calib"][:3])
+
+    class TwinPolicy:  # a twin head that reads the object off the calibration
+        config = SimpleNamespace(num_train_timesteps=10)
+
+        def twin_objects(self, batch, t=0):
+            return batch["calib"][:, :3]
+
+    r = twin_probe(TwinPolicy(), TwinDs(calib_level=True))
+    assert r["twin_true_median_mm"] < 1e-3 and r["twin_calib_swapped_median_mm"] > 1.0
 
 
 @pytest.fixture(scope="module")

@@ -214,6 +214,9 @@ def test_cal_aux_head_trains_the_twin_towards_base_frame_objects(normalizer: Nor
 
     assert twin_moved(cal)
     assert not twin_moved(stage2(normalizer, dp))
+    assert cal.eval().twin_objects(batch, t=3).shape == (B, 3)
+    with pytest.raises(BadConfigError, match="no twin object head"):
+        stage2(normalizer, dp).twin_objects(batch)
     # At inference it adds nothing: the zero-gated policy still starts as the DP.
     fresh = stage2(normalizer, dp, cal_aux_weight=1.0, aux_object_dim=3)
     assert torch.equal(predict(fresh, make_batch()), predict(dp, make_batch()))

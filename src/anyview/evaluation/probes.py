@@ -17,6 +17,8 @@ store they are also unseen viewpoints), with fixed sampling noise:
   the grasp position (the cube's), 5-fold over episodes; its error against the spread of the
   target (a probe that cannot beat predicting the mean means the features do not localise).
 - **keypoints**: how far the spatial-softmax keypoints move across episodes' first frames.
+- **twin**: for a Cal. DP with the twin's object head (``cal_aux_weight``), that head's error on
+  the objects' base-frame positions, with the true and with another episode's calibration.
 """
 
 from __future__ import annotations
@@ -123,6 +125,35 @@ def grasp_probe(policy, ds, seed: int = 0) -> dict:
 
 
 @torch.no_grad()
+def twin_probe(policy, ds, seed: int = 0, batch: int = 64) -> dict:
+    """Cal. DP's twin object head on the objects' base-frame positions (mm, mean over objects):
+    true calibration, another episode's, and predicting the mean."""
+    n_ep = len(ds.ep_start)
+    idx = np.arange(len(ds))
+    e = ds.frame_episode[idx]
+    other_ep = (e + 1) % n_ep
+    other = np.minimum(ds.ep_start[other_ep] + idx - ds.ep_start[e], ds.ep_end[other_ep] - 1)
+    g = torch.Generator().manual_seed(seed)
+    steps = torch.randint(0, policy.config.num_train_timesteps, (len(ds),), generator=g)
+    errs: dict[str, list[np.ndarray]] = {"true": [], "calib_swapped": []}
+    targets = []
+    for i in range(0, len(ds), batch):
+        sl = list(range(i, min(len(ds), i + batch)))
+        b = _batch(ds, sl)
+        target = b["object_base"].numpy().reshape(len(sl), -1, 3)
+        targets.append(target)
+        t = int(steps[i])  # one diffusion step per batch: the head sees the step it was trained at
+        for k, calib in (("true", b["calib"]), ("calib_swapped", _batch(ds, [int(other[j]) for j in sl])["calib"])):
+            pred = policy.twin_objects(dict(b, calib=calib), t).numpy().reshape(len(sl), -1, 3)
+            errs[k].append(np.linalg.norm(pred - target, axis=-1).mean(1) * 100)  # object_base is 10 x metres
+    tgt = np.concatenate(targets)
+    mean_err = np.linalg.norm(tgt - tgt.mean(0), axis=-1).mean(1) * 100
+    out = {f"twin_{k}_median_mm": float(np.median(np.concatenate(v))) for k, v in errs.items()}
+    out["twin_predict_mean_median_mm"] = float(np.median(mean_err))
+    return out
+
+
+@torch.no_grad()
 def first_frame_features(policy, ds) -> tuple[np.ndarray, np.ndarray | None]:
     """Image features [E, D] of every episode's first frame, and spatial-softmax keypoints [E, 2K]
     when the encoder has them (None otherwise)."""
@@ -184,10 +215,14 @@ def probe(checkpoint: str | Path, seed: int = 0, dataset: str | Path | None = No
     pc = policy.config
     store = dataset or meta["dataset"]
     kw = {"privileged": True} if getattr(pc, "privileged", False) else {}
-    ds = FreeViewDataset(store, episodes=val, n_obs=pc.n_obs, horizon=pc.horizon, normalizer=policy.normalizer, **kw)
+    twin = getattr(policy, "cal_aux_head", None) is not None
+    ds = FreeViewDataset(store, episodes=val, n_obs=pc.n_obs, horizon=pc.horizon, normalizer=policy.normalizer,
+                         object_target=twin, **kw)  # fmt: skip
     out = {"checkpoint": str(checkpoint), "policy": pc.policy, "dataset": str(store), "val_episodes": len(val), "seed": seed}
     out.update(swap_probe(policy, ds, seed))
     out.update(grasp_probe(policy, ds, seed))
+    if twin:
+        out.update(twin_probe(policy, ds, seed))
     if getattr(policy.obs_encoder, "rgbd_encoder", None) is not None:
         full = FreeViewDataset(store, n_obs=pc.n_obs, horizon=pc.horizon, normalizer=policy.normalizer, **kw)
         gi = grasp_steps(full)

@@ -161,6 +161,20 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             levels = [gate(level) for gate, level in zip(self.cal_gates, levels)]
         return self.unet.final(self.unet.decode(enc, residuals=levels, cache=unet_cache))
 
+    @torch.no_grad()
+    def twin_objects(self, batch: dict[str, Tensor], t: int = 0) -> Tensor:
+        """The twin head's base-frame object estimate [B, aux_object_dim] (the dataset's
+        ``object_base`` units) for a training-format batch (state normalised), at diffusion step t."""
+        if self.cal_aux_head is None:
+            raise BadConfigError("this Cal. DP has no twin object head (policy.cal_aux_weight=0)")
+        batch = self._inputs(batch, False, None)
+        cond = self.obs_encoder(batch)
+        context = self._context(batch, None, training=False)
+        unet_cache, cal_cache = self._film_cache(cond)
+        step = torch.full((cond.shape[0],), int(t), device=cond.device)
+        _, levels = self.cal_decoder(self.unet.encode(context, step, cond, unet_cache), return_levels=True, cache=cal_cache)
+        return self.cal_aux_head(levels[-1].mean(-1))
+
     def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         self._twin_last = None
         loss = super().compute_loss(batch, generator)
