@@ -201,3 +201,13 @@ def test_restore_brings_back_finished_jobs_only_and_overwrites_nothing(tmp_path)
     assert reg["tasks"] == ["u", "t"] and reg["methods"] == ["dp", "pm_dp"]
     with pytest.raises(SystemExit, match="not a published benchmark"):
         restore(tmp_path / "nothing", root)
+
+
+def test_run_checkpoint_prefers_stage2_then_stage1_then_one_stage(tmp_path):
+    from anyview.run_layout import run_checkpoint
+
+    assert run_checkpoint(tmp_path) is None  # a published run folder: config, no weights
+    for rel in ("checkpoints/last.pt", "stage1/checkpoints/last.pt", "stage2/checkpoints/last.pt"):
+        (tmp_path / rel).parent.mkdir(parents=True)
+        (tmp_path / rel).write_bytes(b"")
+        assert run_checkpoint(tmp_path) == tmp_path / rel  # each newer stage wins over the last

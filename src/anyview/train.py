@@ -43,6 +43,7 @@ from anyview.data.dataset import FreeViewDataset, Normalizer, split_episodes
 from anyview.config_types import check_types
 from anyview.errors import AnyviewError, BadConfigError
 from anyview.policies.base import PolicyConfig
+from anyview.run_layout import run_checkpoint
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"  # the repo's configs/ (editable install)
 # The policies that take policy.privileged (the simulator's object poses in the state, rung 0 of
@@ -139,10 +140,7 @@ def save_checkpoint(path: Path, state: dict) -> None:
 def load_checkpoint(path: str | Path) -> dict:
     path = Path(path)
     if path.is_dir():  # a run folder: its stage 2, else stage 1, else its own last checkpoint
-        for cand in (path / "stage2/checkpoints/last.pt", path / "stage1/checkpoints/last.pt", path / "checkpoints/last.pt"):
-            if cand.exists():
-                path = cand
-                break
+        path = run_checkpoint(path) or path
     if not path.is_file():
         raise TrainingError(f"no checkpoint at {path}")
     try:

@@ -27,9 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from anyview.errors import AnyviewError
-
-# Where a finished training's weights are (as train.load_checkpoint looks for them).
-CHECKPOINTS = ("stage2/checkpoints/last.pt", "stage1/checkpoints/last.pt", "checkpoints/last.pt")
+from anyview.run_layout import run_checkpoint
 
 
 class JobFailedError(AnyviewError):
@@ -132,7 +130,7 @@ class Job:
         if self.kind == "eval":
             return (out / "eval_info.json").exists()
         if self.kind == "train":  # a published (restored) run folder holds its config, not its weights
-            return any((out / c).exists() for c in CHECKPOINTS)
+            return run_checkpoint(out) is not None
         return out.exists()
 
 
