@@ -5,14 +5,16 @@ finished evaluation its eval_info.json and contact sheet, per training its confi
     python benchmarks/publish_benchmark.py outputs/table2_cpu docs/results/table2_cpu
 
 The links in results.md are relative to the folder, so they hold in the copy. Rerun it as cells
-finish: it overwrites the copy's files with the folder's and never deletes any.
+finish: it overwrites the copy's files with the folder's and never deletes any. commands.sh,
+a log, is merged instead: the copy keeps the commands it has and gains the folder's new ones.
 
     python benchmarks/publish_benchmark.py --restore docs/results/table2_cpu outputs/table2_cpu
 
 goes the other way, for a new machine (or a wiped outputs/): the finished evaluations, their job
 markers and the runs' configs and metrics come back, so ``anyview benchmark`` reports them and
 runs only the cells still missing (a done evaluation needs neither its checkpoint nor its store).
-It never overwrites a file the benchmark folder already has.
+It never overwrites a file the benchmark folder already has; its commands.sh gets the published
+commands in front of its own.
 """
 
 from __future__ import annotations
@@ -23,10 +25,35 @@ import shutil
 import sys
 from pathlib import Path
 
-KEEP_TOP = ("results.md", "results.csv", "commands.sh", "suites.json")
+KEEP_TOP = ("results.md", "results.csv", "suites.json")
+LOG = "commands.sh"  # append-only: merged, never overwritten
 KEEP_EVAL = ("eval_info.json", "contact_sheet.png")
 KEEP_RUN = ("config.yaml", "loss_curve.png", "metrics.jsonl", "stage2/loss_curve.png", "stage1/loss_curve.png",
             "stage2/config.yaml", "stage2/metrics.jsonl")
+
+
+def merge_logs(old: list[str], new: list[str]) -> list[str]:
+    """``old`` then the lines of ``new`` it does not already end with: a log that ran on after
+    it was copied (``new`` starts with a tail of ``old``) joins without repeating the overlap."""
+    for k in range(min(len(old), len(new)), 0, -1):
+        if old[-k:] == new[:k]:
+            return old + new[k:]
+    return old + new
+
+
+def _merge_log_file(frm: Path, to: Path, first: Path, then: Path) -> Path | None:
+    """Write ``to`` = merge of ``first`` and ``then`` (either may be missing) if that changes it."""
+    if not frm.exists():
+        return None
+    read = lambda f: f.read_text().splitlines() if f.exists() else []  # noqa: E731
+    merged = merge_logs(read(first), read(then))
+    if to.exists() and read(to) == merged:
+        return None
+    to.parent.mkdir(parents=True, exist_ok=True)
+    tmp = to.with_suffix(".tmp")
+    tmp.write_text("".join(line + "\n" for line in merged))
+    tmp.replace(to)  # atomic: a cut-short merge leaves the old log whole
+    return to
 
 
 def publish(src: Path, dest: Path) -> list[Path]:
@@ -45,7 +72,8 @@ def publish(src: Path, dest: Path) -> list[Path]:
         to.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(f, to)
         out.append(to)
-    return out
+    log = _merge_log_file(src / LOG, dest / LOG, first=dest / LOG, then=src / LOG)
+    return out + ([log] if log else [])
 
 
 def restore(pub: Path, root: Path) -> list[Path]:
@@ -73,6 +101,8 @@ def restore(pub: Path, root: Path) -> list[Path]:
         to.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(f, to)
         out.append(to)
+    log = _merge_log_file(pub / LOG, root / LOG, first=pub / LOG, then=root / LOG)
+    out += [log] if log else []
     # What was asked of each suite, so the report shows the restored cells beside the new ones.
     if (pub / "suites.json").exists():
         from anyview.benchmark import register

@@ -203,6 +203,31 @@ def test_restore_brings_back_finished_jobs_only_and_overwrites_nothing(tmp_path)
         restore(tmp_path / "nothing", root)
 
 
+def test_commands_log_is_merged_both_ways_without_repeats(tmp_path):
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    from publish_benchmark import merge_logs, publish, restore
+
+    assert merge_logs(["a", "b", "c"], ["b", "c", "d"]) == ["a", "b", "c", "d"]  # ran on after a copy
+    assert merge_logs(["a", "b"], ["a", "b"]) == ["a", "b"]
+    assert merge_logs(["a"], ["x"]) == ["a", "x"]  # a fresh folder's log: nothing shared
+    pub, root = tmp_path / "pub", tmp_path / "root"
+    (pub / "jobs").mkdir(parents=True)
+    (pub / "results.md").write_text("# r")
+    (pub / "commands.sh").write_text("old 1\nold 2\n")
+    root.mkdir()
+    (root / "commands.sh").write_text("new 1\n")  # a wiped folder that already ran a job
+    restore(pub, root)
+    assert (root / "commands.sh").read_text() == "old 1\nold 2\nnew 1\n"
+    restore(pub, root)  # twice: nothing repeats
+    assert (root / "commands.sh").read_text() == "old 1\nold 2\nnew 1\n"
+    (root / "results.md").write_text("# r2")
+    with open(root / "commands.sh", "a") as f:
+        f.write("new 2\n")
+    publish(root, pub)
+    assert (pub / "commands.sh").read_text() == "old 1\nold 2\nnew 1\nnew 2\n"
+    assert (pub / "results.md").read_text() == "# r2"  # the rest is overwritten, as before
+
+
 def test_run_checkpoint_prefers_stage2_then_stage1_then_one_stage(tmp_path):
     from anyview.run_layout import run_checkpoint
 
