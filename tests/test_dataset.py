@@ -182,3 +182,32 @@ def test_shards_merge_into_the_unsharded_store(store, tmp_path):
     assert_same_store(store, tmp_path / "merged.zarr")
     with pytest.raises(StoreError, match="shards 0..1"):
         merge(shards[:1], tmp_path / "half.zarr", 3, progress=False)
+
+
+def test_idle_frames_are_repeats_within_an_episode():
+    from anyview.data.dataset import idle_frames
+
+    a = np.array([[0.0], [1.0], [1.0], [1.0], [2.0], [2.0], [2.0]], np.float32)
+    # Episodes [0, 4) and [4, 7): frame 4 repeats frame 3's action but starts an episode.
+    assert idle_frames(a, np.array([0, 4]), np.array([4, 7])).tolist() == [0, 0, 1, 1, 0, 1, 1]
+
+
+def test_drop_idle_leaves_out_the_waits_and_keeps_episodes_apart(store):
+    from anyview.data.dataset import FreeViewDataset, idle_frames
+
+    root = open_store(store)
+    ends = root["meta/episode_ends"][:]
+    starts = np.concatenate([[0], ends[:-1]])
+    idle = idle_frames(root["data/action"][:], starts, ends)
+    assert idle.sum() > 0  # the scripted expert does hold still (lift_cube's grasp)
+    full = FreeViewDataset(store, episodes=[1, 2], n_obs=2, horizon=4)
+    lean = FreeViewDataset(store, episodes=[1, 2], n_obs=2, horizon=4, drop_idle=True)
+    kept = [int((idle[s:e] == 0).sum()) for s, e in zip(starts[1:], ends[1:])]
+    assert (lean.ep_end - lean.ep_start).tolist() == kept and len(lean) == sum(kept) < len(full)
+    # What is left is the episodes' own frames in order, none of them a repeat of the one before.
+    rows = np.concatenate([np.arange(s, e)[idle[s:e] == 0] for s, e in zip(starts[1:], ends[1:])])
+    assert np.array_equal(lean.action, root["data/action"][:][rows])
+    within = np.ones(len(lean), bool)
+    within[lean.ep_start] = False
+    assert (np.abs(np.diff(lean.action, axis=0)).max(1)[within[1:]] > 1e-6).all()
+    assert lean[0]["action"].shape == full[0]["action"].shape

@@ -73,6 +73,9 @@ class TrainConfig:
     log_every: int = 20
     seed: int = 0
     threads: int | None = None  # torch CPU threads; None = torch's default
+    # Train without the frames whose action repeats the previous one (the expert's settle waits;
+    # see FreeViewDataset's drop_idle). Off by default: it changes what the policy imitates.
+    drop_idle_frames: bool = False
     policy: PolicyConfig = field(default_factory=PolicyConfig)
 
     def to_dict(self) -> dict:
@@ -434,7 +437,7 @@ def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, ca
     p = cfg.policy
     ds = FreeViewDataset(
         dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical, privileged=p.privileged,
-        object_target=p.aux_object_weight > 0 or p.cal_aux_weight > 0,
+        object_target=p.aux_object_weight > 0 or p.cal_aux_weight > 0, drop_idle=cfg.drop_idle_frames,
     )
     if ds.rgb.shape[1] != p.image_size:
         raise BadConfigError(f"{dataset} has {ds.rgb.shape[1]} px images; the policy expects image_size={p.image_size}")

@@ -83,6 +83,16 @@ class Normalizer:
         return cls.from_json(json.loads(Path(path).read_text()))
 
 
+def idle_frames(action: np.ndarray, starts: np.ndarray, ends: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """1 where a frame's action repeats the previous frame's of the same episode (within ``tol``
+    on every component), else 0; an episode's first frame is never idle. [N] int8."""
+    idle = np.zeros(len(action), np.int8)
+    if len(action) > 1:
+        idle[1:] = np.abs(np.diff(action.astype(np.float64), axis=0)).max(axis=1) < tol
+    idle[np.asarray(starts, np.int64)[np.asarray(ends) > np.asarray(starts)]] = 0
+    return idle
+
+
 class FreeViewDataset(torch.utils.data.Dataset):
     """Windows over the chosen episodes of a store, held in memory (cpu-scale stores are small)."""
 
@@ -97,7 +107,12 @@ class FreeViewDataset(torch.utils.data.Dataset):
         canonical: bool = False,
         privileged: bool = False,
         object_target: bool = False,
+        drop_idle: bool = False,
     ):
+        """``drop_idle``: leave out every frame whose action repeats the previous one exactly (the
+        expert holding still while the arm settles), as if the episode went on without the wait.
+        A policy trained on the waits sees the same still scene for several steps with the same
+        target, cannot tell how long it has waited, and may hold still for good."""
         root = open_store(path)
         if task is not None and root.attrs.get("task") != task:
             raise BadConfigError(f"{path} holds task {root.attrs.get('task')!r}, not {task!r}")
@@ -122,8 +137,11 @@ class FreeViewDataset(torch.utils.data.Dataset):
             raise BadConfigError(f"episode indices out of range for a store of {len(ends)} episodes")
         self.n_obs, self.horizon = int(n_obs), int(horizon)
         # Copy the chosen episodes into contiguous arrays once; samples index into them.
-        rows = np.concatenate([np.arange(starts[e], ends[e]) for e in episodes]) if episodes else np.zeros(0, np.int64)
-        sel = slice(None) if len(episodes) == len(ends) else rows
+        keep = np.ones(int(ends[-1]) if len(ends) else 0, bool)
+        if drop_idle:
+            keep = idle_frames(np.asarray(root["data/action"][:]), starts, ends) == 0
+        rows = np.concatenate([np.arange(starts[e], ends[e])[keep[starts[e] : ends[e]]] for e in episodes]) if episodes else np.zeros(0, np.int64)  # fmt: skip
+        sel = slice(None) if len(episodes) == len(ends) and keep.all() else rows
         self.rgb = np.asarray(root["data/rgb"][:][sel])
         self.depth = np.asarray(root["data/depth"][:][sel])
         self.state = np.asarray(root["data/state"][:][sel], np.float32)
@@ -137,7 +155,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
             self.canonical_depth = np.asarray(root["data/canonical_depth"][:][sel])
         self.calib = np.asarray(root["meta/calib"][:], np.float32)[episodes]
         self.intrinsics = np.asarray(root["meta/intrinsics"][:], np.float32)[episodes]
-        lengths = (ends - starts)[episodes]
+        lengths = np.asarray([int(keep[starts[e] : ends[e]].sum()) for e in episodes], np.int64)
         self.ep_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         self.ep_end = self.ep_start + lengths
         self.frame_episode = np.repeat(np.arange(len(episodes)), lengths)
