@@ -45,7 +45,10 @@ def _merge_log_file(frm: Path, to: Path, first: Path, then: Path) -> Path | None
     """Write ``to`` = merge of ``first`` and ``then`` (either may be missing) if that changes it."""
     if not frm.exists():
         return None
-    read = lambda f: f.read_text().splitlines() if f.exists() else []  # noqa: E731
+
+    def read(f: Path) -> list[str]:
+        return f.read_text().splitlines() if f.exists() else []
+
     merged = merge_logs(read(first), read(then))
     if to.exists() and read(to) == merged:
         return None

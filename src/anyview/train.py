@@ -39,8 +39,8 @@ from torch import nn
 from tqdm import tqdm
 
 from anyview import distributed as D
-from anyview.data.dataset import FreeViewDataset, Normalizer, split_episodes
 from anyview.config_types import check_types
+from anyview.data.dataset import FreeViewDataset, Normalizer, split_episodes
 from anyview.errors import AnyviewError, BadConfigError
 from anyview.policies.base import PolicyConfig
 from anyview.run_layout import run_checkpoint
