@@ -41,9 +41,9 @@ def merge_logs(old: list[str], new: list[str]) -> list[str]:
     return old + new
 
 
-def _merge_log_file(frm: Path, to: Path, first: Path, then: Path) -> Path | None:
+def _merge_log_file(first: Path, then: Path, to: Path) -> Path | None:
     """Write ``to`` = merge of ``first`` and ``then`` (either may be missing) if that changes it."""
-    if not frm.exists():
+    if not first.exists() and not then.exists():
         return None
 
     def read(f: Path) -> list[str]:
@@ -75,7 +75,7 @@ def publish(src: Path, dest: Path) -> list[Path]:
         to.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(f, to)
         out.append(to)
-    log = _merge_log_file(src / LOG, dest / LOG, first=dest / LOG, then=src / LOG)
+    log = _merge_log_file(first=dest / LOG, then=src / LOG, to=dest / LOG)
     return out + ([log] if log else [])
 
 
@@ -104,7 +104,7 @@ def restore(pub: Path, root: Path) -> list[Path]:
         to.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(f, to)
         out.append(to)
-    log = _merge_log_file(pub / LOG, root / LOG, first=pub / LOG, then=root / LOG)
+    log = _merge_log_file(first=pub / LOG, then=root / LOG, to=root / LOG)
     out += [log] if log else []
     # What was asked of each suite, so the report shows the restored cells beside the new ones.
     if (pub / "suites.json").exists():

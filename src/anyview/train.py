@@ -437,11 +437,17 @@ def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, ca
     p = cfg.policy
     ds = FreeViewDataset(
         dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical, privileged=p.privileged,
-        object_target=p.aux_object_weight > 0 or p.cal_aux_weight > 0, drop_idle=cfg.drop_idle_frames,
+        object_target=_object_heads(p), drop_idle=cfg.drop_idle_frames,
     )
     if ds.rgb.shape[1] != p.image_size:
         raise BadConfigError(f"{dataset} has {ds.rgb.shape[1]} px images; the policy expects image_size={p.image_size}")
     return ds, train_eps, val_eps
+
+
+def _object_heads(p: PolicyConfig) -> bool:
+    """Whether the policy trains a head on the objects' positions (its own or Cal. DP's twin's),
+    so the dataset must carry them."""
+    return p.aux_object_weight > 0 or p.cal_aux_weight > 0
 
 
 AUX_POLICIES = ("dp", "cal_dp", "fp", "cal_fp", "pm_dp", "dp3")  # the policies with an auxiliary object head
@@ -592,7 +598,7 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"))  # STN: canonical frames
     if cfg.policy.privileged:  # state = 9-D robot state + the store's K object-pose values
         cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
-    if cfg.policy.aux_object_weight > 0 or cfg.policy.cal_aux_weight > 0:  # the heads' width: 3 per object
+    if _object_heads(cfg.policy):  # the heads' width: 3 per object
         n = int(ds.object_cam.shape[1]) if cfg.policy.aux_objects == "all" else 3
         cfg = replace(cfg, policy=replace(cfg.policy, aux_object_dim=n))
     normalizer: Normalizer = ds.normalizer

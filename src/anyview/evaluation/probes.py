@@ -69,17 +69,21 @@ def _pos_err(policy, batch: dict, g: torch.Generator) -> np.ndarray:
     return np.linalg.norm(pred[..., :3] - true[..., :3], axis=-1)  # [B, horizon] metres
 
 
+def _other_episode_frames(ds) -> np.ndarray:
+    """Per window of ``ds``: the frame at the same time step of the next episode (clipped to its
+    length), the swap partner of the swap and twin probes."""
+    idx = np.arange(len(ds))
+    e = ds.frame_episode[idx]
+    other = (e + 1) % len(ds.ep_start)
+    return np.minimum(ds.ep_start[other] + idx - ds.ep_start[e], ds.ep_end[other] - 1)
+
+
 def swap_probe(policy, ds, seed: int = 0, batch: int = 64) -> dict:
     """Chunk position error (mm) with true / swapped / frozen-history observations."""
     n_ep = len(ds.ep_start)
     if n_ep < 2:
         raise BadConfigError("the swap probe needs at least 2 validation episodes")
-    idx = np.arange(len(ds))
-    # The frame at the same time step of the next episode (clipped to its length).
-    e = ds.frame_episode[idx]
-    t = idx - ds.ep_start[e]
-    other = (e + 1) % n_ep
-    swap_idx = np.minimum(ds.ep_start[other] + t, ds.ep_end[other] - 1)
+    swap_idx = _other_episode_frames(ds)
     errs = {"true": [], "swapped": [], "frozen": []}
     pc = getattr(policy, "config", None)
     reads_calib = pc is not None and pc.policy in ("cal_dp", "cal_fp") and pc.cal_mode != "random_input"
@@ -128,11 +132,7 @@ def grasp_probe(policy, ds, seed: int = 0) -> dict:
 def twin_probe(policy, ds, seed: int = 0, batch: int = 64) -> dict:
     """Cal. DP's twin object head on the objects' base-frame positions (mm, mean over objects):
     true calibration, another episode's, and predicting the mean."""
-    n_ep = len(ds.ep_start)
-    idx = np.arange(len(ds))
-    e = ds.frame_episode[idx]
-    other_ep = (e + 1) % n_ep
-    other = np.minimum(ds.ep_start[other_ep] + idx - ds.ep_start[e], ds.ep_end[other_ep] - 1)
+    other = _other_episode_frames(ds)
     g = torch.Generator().manual_seed(seed)
     steps = torch.randint(0, policy.config.num_train_timesteps, (len(ds),), generator=g)
     errs: dict[str, list[np.ndarray]] = {"true": [], "calib_swapped": []}

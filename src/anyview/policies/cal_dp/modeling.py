@@ -148,13 +148,18 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         # U's cache serves both encoder passes; the twin decoder has its own FiLM weights.
         return self.unet.precompute_cond(cond), self.cal_decoder.precompute(cond)
 
+    def _twin_levels(self, context: Tensor, t: Tensor, cond: Tensor, cache: object) -> list[Tensor]:
+        """The twin's decoder levels (before the gates): the calibration sequence through U's
+        encoder and the twin's own decoder."""
+        unet_cache, cal_cache = cache  # type: ignore[misc]
+        _, levels = self.cal_decoder(self.unet.encode(context, t, cond, unet_cache), return_levels=True, cache=cal_cache)
+        return levels
+
     def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: Tensor | None, cache: object) -> Tensor:
         assert context is not None
-        unet_cache, cal_cache = cache  # type: ignore[misc]
+        unet_cache, _ = cache  # type: ignore[misc]
         enc = self.unet.encode(x_t, t, cond, unet_cache)
-        _, levels = self.cal_decoder(
-            self.unet.encode(context, t, cond, unet_cache), return_levels=True, cache=cal_cache
-        )
+        levels = self._twin_levels(context, t, cond, cache)
         if self.cal_aux_head is not None and self.training:
             self._twin_last = levels[-1]  # read by compute_loss; the diffusion loss calls _net once
         if self.cal_gates is not None:
@@ -170,10 +175,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         batch = self._inputs(batch, False, None)
         cond = self.obs_encoder(batch)
         context = self._context(batch, None, training=False)
-        unet_cache, cal_cache = self._film_cache(cond)
         step = torch.full((cond.shape[0],), int(t), device=cond.device)
-        _, levels = self.cal_decoder(self.unet.encode(context, step, cond, unet_cache), return_levels=True, cache=cal_cache)
-        return self.cal_aux_head(levels[-1].mean(-1))
+        return self.cal_aux_head(self._twin_levels(context, step, cond, self._film_cache(cond))[-1].mean(-1))
 
     def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         self._twin_last = None
