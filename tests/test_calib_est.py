@@ -158,3 +158,17 @@ def test_train_estimator_and_evaluate_with_its_estimate(tmp_path):
         check=False,
     )
     assert r.returncode == 2 and "is a calibration estimator" in r.stderr
+
+
+def test_cpu_preset_crop_is_off_for_the_estimator_but_an_explicit_crop_is_refused(capsys):
+    # `anyview benchmark --suite calib_free --scale cpu` trains calib_est with the cpu preset,
+    # whose 56 px crop the estimator must not take (it moves the principal point).
+    from anyview.train import TrainConfig, apply_overrides, load_preset
+
+    assert load_preset("cpu", "dp")["policy"]["crop"] == 56
+    est = TrainConfig.from_dict(load_preset("cpu", "calib_est"))
+    assert est.policy.crop is None and "policy.crop=56 is off for calib_est" in capsys.readouterr().out
+    make_policy(replace(est.policy, policy="calib_est", n_obs=1, n_obs_images=1), None)  # builds: no crop
+    forced = TrainConfig.from_dict(apply_overrides(load_preset("cpu", "calib_est"), ["policy.crop=56"]))
+    with pytest.raises(BadConfigError, match="no random crop"):
+        make_policy(replace(forced.policy, policy="calib_est", n_obs=1, n_obs_images=1), None)

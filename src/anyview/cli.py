@@ -140,7 +140,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from anyview.train import TrainConfig, apply_overrides, load_preset, train
 
-    d = apply_overrides(load_preset(args.preset), args.overrides)
+    d = apply_overrides(load_preset(args.preset, args.policy), args.overrides)
     if args.epochs is not None:
         d["epochs"] = args.epochs
     if args.max_steps is not None:

@@ -98,12 +98,26 @@ class TrainConfig:
         return cls(policy=pol, **d)
 
 
-def load_preset(name: str) -> dict:
+# Preset keys that are augmentation for action policies but break a policy's own contract: the
+# estimator regresses the pose through the principal point, which a random crop moves.
+_PRESET_KEYS_NOT_FOR = {"calib_est": ("crop",)}
+
+
+def load_preset(name: str, policy: str | None = None) -> dict:
+    """The preset's config dict; for ``policy``, without the preset keys that do not apply to it
+    (dropped with a note; the same key set as an explicit override still reaches the policy's check)."""
     path = CONFIG_DIR / f"{name}.yaml"
     if not path.exists():
         valid = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
         raise BadConfigError(f"unknown preset {name!r}; valid presets: {', '.join(valid)}")
-    return yaml.safe_load(path.read_text()) or {}
+    d = yaml.safe_load(path.read_text()) or {}
+    pol = d.get("policy") or {}
+    for key in _PRESET_KEYS_NOT_FOR.get(policy or "", ()):
+        if pol.get(key) is not None:
+            if D.is_main():
+                print(f"note: the {name} preset's policy.{key}={pol[key]} is off for {policy}", flush=True)
+            pol[key] = None
+    return d
 
 
 _FLOAT_RE = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
