@@ -10,7 +10,8 @@
 #   in the robot base frame instead (policy.aux_object_frame: auto): from free views, 300
 #   episodes, 6% without it, 98% with it (docs/results/point_maps).
 # 90 epochs are ~6,400 steps on 200 pick_cube episodes (~72 steps per epoch); Cal. DP's stage 2
-# gets 20 more epochs.
+# gets 20 more epochs. Longer is better but not laptop-sized: epochs=200 (12,800 steps, 55 min on
+# one thread) takes the fixed-camera rung from 76% to 92% (docs/results/ladder).
 batch_size: 64
 lr: 5.0e-4
 epochs: 90          # stage 1
