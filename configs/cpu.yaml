@@ -9,7 +9,7 @@
 #   46% without it, 76% with it (50 episodes each, same seeds). pm_dp's head predicts the object
 #   in the robot base frame instead (policy.aux_object_frame: auto): from free views, 300
 #   episodes, 6% without it, 98% with it (docs/results/point_maps).
-# 90 epochs are ~6,400 steps on 200 pick_cube episodes (~72 steps per epoch); Cal. DP's stage 2
+# 90 epochs are 5,760 steps on 200 fixed-camera pick_cube episodes (64 steps per epoch); Cal. DP's stage 2
 # gets 20 more epochs. Longer is better but not laptop-sized: epochs=200 (12,800 steps, 55 min on
 # one thread) takes the fixed-camera rung from 76% to 92% (docs/results/ladder).
 batch_size: 64
