@@ -236,3 +236,22 @@ def test_run_checkpoint_prefers_stage2_then_stage1_then_one_stage(tmp_path):
         (tmp_path / rel).parent.mkdir(parents=True)
         (tmp_path / rel).write_bytes(b"")
         assert run_checkpoint(tmp_path) == tmp_path / rel  # each newer stage wins over the last
+
+
+def test_a_run_trained_with_another_preset_is_flagged(tmp_path, monkeypatch):
+    """A train job's hash names its preset, not the preset's contents: a finished run records a
+    digest of the file, and a changed preset is reported (older records carry none)."""
+    from anyview.benchmark import jobs as J
+
+    monkeypatch.setitem(SCALES, "tiny", TINY)
+    b = Builder(TINY, workers=1)
+    run = b.train("dp", b.dataset("lift_cube"))
+    root = tmp_path / "b"
+    assert run.config["preset"] == TINY.preset and J.preset_digest(TINY.preset)
+    J._write_json(run.marker(root), {"status": "done", "preset_sha": J.preset_digest(TINY.preset)})
+    assert J.stale_presets([run], root) == []
+    J._write_json(run.marker(root), {"status": "done", "preset_sha": "0123456789"})
+    assert J.stale_presets([run], root) == [run]
+    J._write_json(run.marker(root), {"status": "done"})  # recorded before the digest existed
+    assert J.stale_presets([run], root) == []
+    assert J.preset_digest("no_such_preset") is None

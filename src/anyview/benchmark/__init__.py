@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from anyview.benchmark.jobs import Job, closure, pending, run_job
+from anyview.benchmark.jobs import Job, closure, pending, run_job, stale_presets
 from anyview.benchmark.report import write_report
 from anyview.benchmark.suites import SCALES, SUITES, Table, build_suite
 from anyview.errors import BadConfigError
@@ -84,6 +84,9 @@ def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | No
     def report() -> None:
         write_report(root, _tables_of_registry(reg, workers))
 
+    for j in stale_presets(cells, root):
+        print(f"note: {j.path(root)} was trained with an older `{j.config['preset']}` preset (configs/{j.config['preset']}.yaml "
+              "changed since); its results are reused as they are: delete the folder and its jobs/ marker to retrain it")  # fmt: skip
     ran: list[dict] = []
     todo: list[Job] = [] if report_only else pending(cells, root)
     if todo:

@@ -164,6 +164,28 @@ def closure(jobs: list[Job]) -> list[Job]:
     return _walk(jobs)
 
 
+def preset_digest(name: str) -> str | None:
+    """A digest of the preset file's contents. A train job's hash names its preset, not what the
+    preset says, so a finished run records this digest to tell when the preset changed since."""
+    from anyview.train import CONFIG_DIR
+
+    path = CONFIG_DIR / f"{name}.yaml"
+    return _digest(path.read_text()) if path.exists() else None
+
+
+def stale_presets(jobs: list[Job], root: Path) -> list[Job]:
+    """Finished train jobs among ``jobs`` (and their dependencies) whose preset file changed
+    after they ran. Runs recorded before the digest existed are not flagged."""
+    out = []
+    for j in closure(jobs):
+        rec = j.status(root) or {}
+        preset = j.config.get("preset")
+        done = j.kind == "train" and rec.get("status") == "done"
+        if done and preset and rec.get("preset_sha") and rec["preset_sha"] != preset_digest(preset):
+            out.append(j)
+    return out
+
+
 def pending(jobs: list[Job], root: Path) -> list[Job]:
     """The jobs still to run for ``jobs``, dependencies first: a done job needs nothing below it
     (a finished evaluation does not need its checkpoint or store again), so results restored
@@ -196,6 +218,8 @@ def run_job(job: Job, root: Path, env: dict[str, str] | None = None) -> dict:
     record = {"kind": job.kind, "name": job.name, "hash": job.hash, "config": job.config,
               "deps": [d.hash for d in job.deps], "output": str(out), "command": cmd, "log": str(log),
               "status": "running", "started": time.strftime("%Y-%m-%dT%H:%M:%S")}  # fmt: skip
+    if job.kind == "train" and job.config.get("preset"):
+        record["preset_sha"] = preset_digest(job.config["preset"])
     prev = job.status(root) or {}
     # Attempts that failed add to the time; a done job rerun because its output is gone starts anew.
     spent = 0.0 if prev.get("status") == "done" else float(prev.get("wall_s", 0.0))
