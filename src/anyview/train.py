@@ -43,9 +43,8 @@ from anyview.config_types import check_types
 from anyview.data.dataset import FreeViewDataset, Normalizer, split_episodes
 from anyview.errors import AnyviewError, BadConfigError
 from anyview.policies.base import PolicyConfig
-from anyview.run_layout import run_checkpoint
+from anyview.run_layout import CONFIG_DIR, preset_path, run_checkpoint
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"  # the repo's configs/ (editable install)
 # The policies that take policy.privileged (the simulator's object poses in the state, rung 0 of
 # the diagnostic ladder) and policy.encoder=none (no image encoder).
 PRIVILEGED_POLICIES = ("dp", "fp")
@@ -106,7 +105,7 @@ _PRESET_KEYS_NOT_FOR = {"calib_est": ("crop",)}
 def load_preset(name: str, policy: str | None = None) -> dict:
     """The preset's config dict; for ``policy``, without the preset keys that do not apply to it
     (dropped with a note; the same key set as an explicit override still reaches the policy's check)."""
-    path = CONFIG_DIR / f"{name}.yaml"
+    path = preset_path(name)
     if not path.exists():
         valid = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
         raise BadConfigError(f"unknown preset {name!r}; valid presets: {', '.join(valid)}")

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from anyview.errors import AnyviewError
-from anyview.run_layout import run_checkpoint
+from anyview.run_layout import preset_path, run_checkpoint
 
 
 class JobFailedError(AnyviewError):
@@ -167,9 +167,7 @@ def closure(jobs: list[Job]) -> list[Job]:
 def preset_digest(name: str) -> str | None:
     """A digest of the preset file's contents. A train job's hash names its preset, not what the
     preset says, so a finished run records this digest to tell when the preset changed since."""
-    from anyview.train import CONFIG_DIR
-
-    path = CONFIG_DIR / f"{name}.yaml"
+    path = preset_path(name)
     return _digest(path.read_text()) if path.exists() else None
 
 
