@@ -52,12 +52,18 @@ class Scale:
     estimator_seed: int = 1000
 
 
+BASE_AUX = "policy.aux_object_frame=base"
+
 SCALES = {
     # 300 episodes (the paper's Table 2 count; from free views 300 is what pm_dp needed on pick_cube,
     # docs/results/point_maps), 64 px, the small CNN. Every training stops at 6,400 steps (the
     # ladder's budget: the preset's 90 epochs would be ~10k steps on pick_cube and ~3x that on the
     # long-horizon tasks), Cal. DP's stage 2 at 2,000; about 30 + 12 minutes on one core each.
     # ACT and DP3 train 4-6x slower per sample (docs/benchmarks.md), so they stop at 1,600 steps.
+    # DP / FP and their calibration twins predict the objects in the robot's base frame in their
+    # auxiliary head (the preset's `auto` is the camera frame): from free views that took DP from
+    # 6% to 24% on pick_cube and 10% to 36% on arrange_bottle (docs/results/table2_cpu/probes). An
+    # explicit override, not a preset change, so that the jobs' hashes (and cached runs) change.
     "cpu": Scale(
         "cpu",
         "cpu",
@@ -67,8 +73,10 @@ SCALES = {
         (50, 100, 300),
         train_overrides=("max_steps=6400",),
         method_overrides={
-            "cal_dp": ("max_steps=2000",),
-            "cal_fp": ("max_steps=2000",),
+            "dp": (BASE_AUX,),
+            "fp": (BASE_AUX,),
+            "cal_dp": ("max_steps=2000", BASE_AUX),
+            "cal_fp": ("max_steps=2000", BASE_AUX),
             "act": ("max_steps=1600",),
             "dp3": ("max_steps=1600",),
             "calib_est": ("epochs=30", "max_steps=3000", "policy.n_obs=1", "policy.n_obs_images=1"),
