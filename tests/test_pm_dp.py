@@ -131,6 +131,53 @@ def test_two_cameras_give_the_same_table(env):
         assert np.median(nn) < 0.008
 
 
+def test_plane_depth_puts_the_table_where_the_sensor_does_and_the_cube_behind_its_rays(env):
+    """pm_depth=plane: without a depth image, every pixel goes where its ray meets the table."""
+    top = env.scene.model.geom("table_visual").id
+    obs, _ = env.reset(0)
+    intr, calib = torch.from_numpy(obs["intrinsics"])[None], torch.from_numpy(obs["calib"])[None]
+    d = geo.plane_depth(intr, calib, 64, 64, TABLE_TOP_Z)
+    xyz, valid = point_map(d[:, None], intr, calib)
+    xyz, valid = xyz[0].permute(1, 2, 0).double().numpy(), valid[0, 0].numpy()
+    sensor, sensor_ok = _pm(obs)
+    table = (env.segmentation() == top) & sensor_ok & valid
+    assert table.sum() > 1000
+    # Where the table shows, the plane and the sensor agree (to the depth image's millimetres).
+    err = np.linalg.norm(xyz[table] - sensor[table], axis=1)
+    assert np.percentile(err, 99) < 0.004, np.percentile(err, 99)
+    assert np.abs(xyz[valid][:, 2] - TABLE_TOP_Z).max() < 1e-4
+    # The cube's pixels land on the table behind it, seen from the camera: beside the cube's
+    # footprint by at most its height's parallax, and farther from the camera than its sensor points.
+    cube = env.task.key_points(env.scene)["cube"]
+    mask = np.isin(env.segmentation(), sorted(env.scene.geom_ids_of_body(cube.bodies[0]))) & valid & sensor_ok
+    assert mask.sum() >= 10
+    assert (d[0].numpy()[mask] >= geo.depth_from_mm(obs["depth"])[mask] - 1e-3).all()
+    assert np.linalg.norm(xyz[mask][:, :2].mean(axis=0) - cube.position[:2]) < 0.08
+    # A camera looking up at the sky sees no plane; rays behind the camera are invalid, not negative.
+    up = Camera(np.array([1.3, 0.0, 0.6]), np.array([0.55, 0.0, 1.5]), 40.0, 16, 16)
+    d_up = geo.plane_depth(torch.tensor(up.intrinsics)[None], torch.tensor(up.calib)[None], 16, 16, TABLE_TOP_Z)
+    assert (d_up == 0).all()
+
+
+def test_plane_depth_policy_reads_the_calibration_not_the_depth_image():
+    policy = build(extra={"pm_depth": "plane"})
+    enc = policy.obs_encoder.frame_encoder
+    assert enc.depth_source == "plane" and enc.plane_z == LO[2]  # the workspace floor by default
+    assert build(extra={"pm_depth": "plane", "pm_plane_z": 0.05}).obs_encoder.frame_encoder.plane_z == 0.05
+    batch = make_batch()
+    a = predict(policy, batch)
+    assert torch.equal(a, predict(policy, dict(batch, depth=torch.zeros_like(batch["depth"]))))
+    other = dict(batch, calib=batch["calib"] + torch.tensor([0.05, 0, 0, 0, 0, 0, 0]))
+    assert not torch.equal(a, predict(policy, other))
+    assert not torch.equal(predict(build(), batch), predict(build(), dict(batch, depth=batch["depth"] * 1.1)))
+    for extra, msg in (
+        ({"pm_depth": "lidar"}, "pm_depth"),
+        ({"pm_depth": "plane", "pm_plane_z": "floor"}, "pm_plane_z"),
+    ):
+        with pytest.raises(BadConfigError, match=msg):
+            build(extra=extra)
+
+
 # ---------------------------------------------------------------- keypoints and channels
 
 

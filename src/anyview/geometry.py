@@ -10,8 +10,9 @@ Conventions (SPEC §3):
 Every function accepts leading batch dimensions where that makes sense.
 
 Everything here is numpy, except the batched torch back-projection :func:`depth_to_base_points`
-that the networks and the background removal share (torch is imported by it only, so the
-simulator's processes, which use the rest, never load torch through this module).
+that the networks and the background removal share, and :func:`plane_depth` beside it (torch is
+imported by them only, so the simulator's processes, which use the rest, never load torch
+through this module).
 """
 
 from __future__ import annotations
@@ -310,6 +311,41 @@ def depth_to_base_points(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tu
     # p_B = R^T (p_C - t): the inverse of T_cam_from_base, without inverting a 4x4.
     base = (cam - trans[:, None]) @ rot
     return base, valid.view(n, h * w)
+
+
+def plane_depth(
+    intrinsics: Tensor, calib: Tensor, height: int, width: int, plane_z: float, max_depth: float = 4.0
+) -> Tensor:
+    """Torch, batched: the z-depth image [N, H, W] at which each pixel's ray meets the base-frame
+    plane z = ``plane_z``, from intrinsics [N, 4] and calibrations [N, 7] (``T_cam_from_base``)
+    alone; 0 (invalid, as :func:`depth_to_base_points` reads it) where the ray runs parallel to
+    the plane, meets it behind the camera or further than ``max_depth`` metres.
+
+    A camera without a depth sensor still knows where the table is: through
+    :func:`depth_to_base_points` this depth puts every pixel at the table point it would show if
+    nothing stood on the table (what stands on it lands where its ray meets the table)."""
+    import torch
+
+    from anyview.nn.pose import calib_to_pose
+
+    dev = intrinsics.device
+    fx, fy, cx, cy = (intrinsics.float()[:, i, None, None] for i in range(4))
+    v, u = torch.meshgrid(
+        torch.arange(height, device=dev, dtype=torch.float32),
+        torch.arange(width, device=dev, dtype=torch.float32),
+        indexing="ij",
+    )
+    t = calib_to_pose(calib.float())
+    rot, trans = t[:, :3, :3], t[:, :3, 3]
+    # A point at z-depth d on the pixel's ray is p_C = d r with r = ((u-cx)/fx, (v-cy)/fy, 1);
+    # in the base frame p_B = R^T (d r - t), so its height is d (R^T r)_z - (R^T t)_z, where
+    # (R^T x)_z is x against R's third column.
+    col = rot[:, :, 2, None, None]  # [N, 3, 1, 1]
+    rz = col[:, 0] * (u - cx) / fx + col[:, 1] * (v - cy) / fy + col[:, 2]
+    tz = (trans * rot[:, :, 2]).sum(-1)[:, None, None]
+    d = (plane_z + tz) / torch.where(rz.abs() > 1e-9, rz, torch.full_like(rz, float("nan")))
+    ok = torch.isfinite(d) & (d > 0) & (d <= max_depth)
+    return torch.where(ok, d, torch.zeros_like(d))
 
 
 # ---------------------------------------------------------------- depth encoding

@@ -14,6 +14,13 @@ it is, as for the STN baselines), e.g. ``anyview train --policy pm_dp ... policy
   it from the store's task workspace when unset, so the checkpoint carries it to evaluation;
 - ``pm_clip`` (1.0): the scaled points are clamped to [-pm_clip, pm_clip] (what lies outside
   the box, e.g. a far wall, saturates at it instead of dominating the input).
+- ``pm_depth`` (``sensor``): where each pixel's depth comes from — ``sensor``, the frame's depth
+  image, or ``plane``, the depth at which the pixel's ray meets the table plane (computed from
+  the intrinsics and the calibration alone; :func:`anyview.geometry.plane_depth`): a policy for
+  cameras without depth, which still lifts its pixels into the robot frame through the
+  calibration (objects on the table land where their rays meet it);
+- ``pm_plane_z`` (unset: ``pm_box_lo``'s z, the workspace's floor, which is the table top in
+  every task): the plane's height in the base frame, metres.
 
 Of the shared fields, pm_dp reads DP's (encoder small_cnn | resnet18_gn, encoder_dim, crop,
 n_obs_images, the UNet and the DDPM/DDIM settings), ``background_removal`` with its box, and
@@ -25,11 +32,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from anyview.errors import BadConfigError
 from anyview.policies.base import PolicyConfig
 
 KEYPOINT_MODES = ("xyz", "xyz+uv")
-PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, "pm_box_lo": None, "pm_box_hi": None, "pm_clip": 1.0}
+DEPTH_SOURCES = ("sensor", "plane")
+PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, "pm_box_lo": None, "pm_box_hi": None, "pm_clip": 1.0,
+                     "pm_depth": "sensor", "pm_plane_z": None}  # fmt: skip
 ENCODERS = ("small_cnn", "resnet18_gn")
 
 
@@ -55,6 +66,8 @@ class PointMapSettings:
     box_lo: tuple[float, float, float]
     box_hi: tuple[float, float, float]
     clip: float
+    depth: str = "sensor"
+    plane_z: float = 0.0  # with depth == "plane"
 
     @property
     def uv(self) -> bool:
@@ -95,4 +108,17 @@ class PointMapSettings:
             raise BadConfigError(
                 f"pm_dp takes calib_noise with the constant schedule only, got {config.calib_noise_schedule!r}"
             )
-        return cls(s["pm_keypoints"], s["pm_relative"], lo, hi, clip)
+        if s["pm_depth"] not in DEPTH_SOURCES:
+            raise BadConfigError(
+                f"policy.extra.pm_depth must be one of {', '.join(DEPTH_SOURCES)}, got {s['pm_depth']!r}"
+            )
+        plane_z = lo[2] if s["pm_plane_z"] is None else s["pm_plane_z"]
+        try:
+            plane_z = float(plane_z)
+        except (TypeError, ValueError):
+            plane_z = float("nan")
+        if not np.isfinite(plane_z):
+            raise BadConfigError(
+                f"policy.extra.pm_plane_z must be a number (base frame, metres), got {s['pm_plane_z']!r}"
+            )
+        return cls(s["pm_keypoints"], s["pm_relative"], lo, hi, clip, s["pm_depth"], plane_z)

@@ -7,7 +7,9 @@ the background removal) into each pixel's 3-D point in the robot base frame. The
 sees 7 channels: RGB (normalised as :class:`~anyview.nn.encoders.RgbdEncoder` does), the point
 scaled by the task's workspace box into [-1, 1] (clamped to ``pm_clip``; 0 where the depth is
 invalid) and the validity mask. The point map is computed at full resolution and then cropped
-with RGB and the mask through one window (``policy.crop``).
+with RGB and the mask through one window (``policy.crop``). With ``pm_depth: plane`` the depth
+image is not read: each pixel's depth is where its ray meets the table plane, from the
+calibration alone (a camera without depth).
 
 The keypoint head reads positions from that map: each of its spatial-softmax attention maps
 yields the expected scaled base-frame point under it, the attention renormalised over the
@@ -33,7 +35,7 @@ from torch.nn import functional as F
 from anyview.data.background import BackgroundRemoval
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError
-from anyview.geometry import depth_to_base_points
+from anyview.geometry import depth_to_base_points, plane_depth
 from anyview.nn.encoders import (
     _RGB_MEAN,
     _RGB_STD,
@@ -185,6 +187,7 @@ class PointMapEncoder(nn.Module):
         self.crop = crop
         self.relative = settings.relative
         self.clip = float(settings.clip)
+        self.depth_source, self.plane_z = settings.depth, float(settings.plane_z)
         self.out_dim: int = int(backbone.out_dim)
         self.register_buffer("box_lo", torch.tensor(settings.box_lo, dtype=torch.float32), persistent=False)
         self.register_buffer("box_hi", torch.tensor(settings.box_hi, dtype=torch.float32), persistent=False)
@@ -201,8 +204,10 @@ class PointMapEncoder(nn.Module):
             raise ValueError(f"rgb is {tuple(rgb.shape[-2:])} but depth is {tuple(depth.shape[-2:])}")
         if self.relative and origin is None:
             raise ValueError("the end-effector-centred point map needs the gripper's position (origin)")
-        xyz, valid = point_map(depth, intrinsics, calib)  # full resolution, before any crop
         n, _, h, w = rgb.shape
+        if self.depth_source == "plane":  # no sensor: where each pixel's ray meets the table
+            depth = plane_depth(intrinsics, calib, h, w, self.plane_z)[:, None]
+        xyz, valid = point_map(depth, intrinsics, calib)  # full resolution, before any crop
         x = torch.empty((n, IN_CHANNELS, h, w), dtype=torch.float32, device=rgb.device)
         scale = self.rgb_scale_u8 if rgb.dtype == torch.uint8 else self.rgb_scale
         x[:, :3].copy_(rgb).mul_(scale).add_(self.rgb_shift)
@@ -226,7 +231,8 @@ class PointMapEncoder(nn.Module):
         return self.backbone.head.points(self.backbone.feature_map(x), x[:, 3:6], x[:, 6:] > 0.5)[0]
 
     def extra_repr(self) -> str:
-        return f"relative={self.relative}, clip={self.clip}"
+        plane = f", plane_z={self.plane_z}" if self.depth_source == "plane" else ""
+        return f"relative={self.relative}, clip={self.clip}, depth={self.depth_source}{plane}"
 
 
 class PointMapObsEncoder(nn.Module):
