@@ -48,8 +48,13 @@ def test_hashes_ignore_how_jobs_run_and_suites_share_jobs():
     assert [d.kind for d in cal.deps] == ["generate", "train"] and cal.deps[1].config["policy"] == "dp"
     # the paper's Table 2 grid, all of it, with every baseline at the cpu scale, and our PM-DP row
     full = build_suite("table2", "cpu")
-    assert len(full[0].cells) == 7 * 8 and full[0].paper[("Cal. DP", "push_stick")] == 80
+    assert len(full[0].cells) == 8 * 8 and full[0].paper[("Cal. DP", "push_stick")] == 80
     assert "PM-DP (ours)" in full[0].rows and not any(r == "PM-DP (ours)" for r, _ in full[0].paper)
+    # A method that is a policy with its own settings: pm_dp without depth, a job of its own.
+    plane = a.method_run("pm_dp_plane", "pick_cube")
+    assert plane.config["policy"] == "pm_dp" and "policy.extra.pm_depth=plane" in plane.config["overrides"]
+    assert plane.hash != ja.hash and plane.argv(Path("B"))[:3] == ["train", "--policy", "pm_dp"]
+    assert plane.name.startswith("pm_dp_plane-")
 
 
 def test_refusals(tiny, tmp_path):

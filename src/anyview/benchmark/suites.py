@@ -27,8 +27,12 @@ PAPER_TASKS = (
 )
 ABBREV = dict(zip(PAPER_TASKS, ("P.C.", "P.D.", "C.F.", "P.S.", "A.B.", "P.P.", "S.B.", "I.S."), strict=True))
 LABEL = {"bct": "BC-T", "act": "ACT", "dp": "DP", "fp": "FP", "dp3": "DP3", "cal_dp": "Cal. DP", "cal_fp": "Cal. FP",
-         "stn_dp": "STN + DP", "stn_bct": "STN + BC-T", "pm_dp": "PM-DP (ours)", "calib_est": "calibration estimator"}  # fmt: skip
+         "stn_dp": "STN + DP", "stn_bct": "STN + BC-T", "pm_dp": "PM-DP (ours)",
+         "pm_dp_plane": "PM-DP, no depth (ours)", "calib_est": "calibration estimator"}  # fmt: skip
 METHODS = tuple(LABEL)
+# Methods that are a policy with settings of its own: (policy, its overrides). pm_dp_plane reads
+# no depth image; its pixels go where their rays meet the table (policy.extra.pm_depth=plane).
+VARIANTS = {"pm_dp_plane": ("pm_dp", ("policy.extra.pm_depth=plane",))}
 CAL_BASE = {"cal_dp": "dp", "cal_fp": "fp"}
 
 
@@ -195,8 +199,9 @@ class Builder:
         init: tuple[Job, ...] = ()
         if method in CAL_BASE and "policy.cal_mode=from_scratch" not in stage2:
             init = (self.train(CAL_BASE[method], data, overrides),)
-        ov = (*common, *s.method_overrides.get(method, ()), *stage2)
-        cfg = {"policy": method, "preset": s.preset, "overrides": list(ov)}
+        policy, own = VARIANTS.get(method, (method, ()))
+        ov = (*common, *own, *s.method_overrides.get(method, ()), *stage2)
+        cfg = {"policy": policy, "preset": s.preset, "overrides": list(ov)}
         run_args = (f"threads={self.threads}",) if self.threads else ()
         return make_job("train", f"{method}-{data.config['task']}", cfg, (data, *init), run_args=run_args)
 
@@ -394,7 +399,7 @@ class Suite:
 
 
 SUITES = {
-    "table2": Suite(table2, PAPER_TASKS, ("bct", "act", "dp", "fp", "dp3", "cal_dp", "pm_dp"), "methods x tasks, free-view free-object (Table 2)"),
+    "table2": Suite(table2, PAPER_TASKS, ("bct", "act", "dp", "fp", "dp3", "cal_dp", "pm_dp", "pm_dp_plane"), "methods x tasks, free-view free-object (Table 2)"),
     "structure": Suite(structure, ("pull_drawer", "push_stick", "arrange_bottle"), None, "Cal. DP structure ablation (Table 3)"),
     "view_space": Suite(view_space, ("pick_cube", "classify_fruits"), ("dp", "cal_dp"), "observation-space ablation and train/test mismatch (Tables 4, 6, 7)"),
     "data_size": Suite(data_size, ("pick_cube",), ("dp", "cal_dp"), "success and training time against the number of episodes (Figure 6)"),
