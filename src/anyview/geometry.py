@@ -284,6 +284,21 @@ def depth_to_points(
     return pts, d.reshape(-1) > 0
 
 
+def _pixel_rays(intrinsics: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
+    """Torch: each pixel's ray at z-depth 1 in the camera frame, its x and y [N, H, W] (float32)
+    for intrinsics [N, 4]: ``((u - cx) / fx, (v - cy) / fy)``."""
+    import torch
+
+    dev = intrinsics.device
+    fx, fy, cx, cy = (intrinsics.float()[:, i, None, None] for i in range(4))
+    v, u = torch.meshgrid(
+        torch.arange(height, device=dev, dtype=torch.float32),
+        torch.arange(width, device=dev, dtype=torch.float32),
+        indexing="ij",
+    )
+    return (u - cx) / fx, (v - cy) / fy
+
+
 def depth_to_base_points(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor, Tensor]:
     """Torch, batched: base-frame points [N, H*W, 3] and validity [N, H*W] of z-depth images
     [N, H, W] (metres, 0 or non-finite = invalid), intrinsics [N, 4] and calibration vectors
@@ -297,15 +312,11 @@ def depth_to_base_points(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tu
     from anyview.nn.pose import calib_to_pose  # torch pose maths; it imports this module
 
     n, h, w = depth.shape
-    dev = depth.device
     z = depth.float()
     valid = torch.isfinite(z) & (z > 0)
     z = torch.where(valid, z, torch.zeros_like(z))
-    fx, fy, cx, cy = (intrinsics.float()[:, i, None, None] for i in range(4))
-    v, u = torch.meshgrid(
-        torch.arange(h, device=dev, dtype=z.dtype), torch.arange(w, device=dev, dtype=z.dtype), indexing="ij"
-    )
-    cam = torch.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], dim=-1).view(n, h * w, 3)
+    rx, ry = _pixel_rays(intrinsics, h, w)
+    cam = torch.stack([rx * z, ry * z, z], dim=-1).view(n, h * w, 3)
     t = calib_to_pose(calib.float())
     rot, trans = t[:, :3, :3], t[:, :3, 3]
     # p_B = R^T (p_C - t): the inverse of T_cam_from_base, without inverting a 4x4.
@@ -328,20 +339,14 @@ def plane_depth(
 
     from anyview.nn.pose import calib_to_pose
 
-    dev = intrinsics.device
-    fx, fy, cx, cy = (intrinsics.float()[:, i, None, None] for i in range(4))
-    v, u = torch.meshgrid(
-        torch.arange(height, device=dev, dtype=torch.float32),
-        torch.arange(width, device=dev, dtype=torch.float32),
-        indexing="ij",
-    )
+    rx, ry = _pixel_rays(intrinsics, height, width)
     t = calib_to_pose(calib.float())
     rot, trans = t[:, :3, :3], t[:, :3, 3]
-    # A point at z-depth d on the pixel's ray is p_C = d r with r = ((u-cx)/fx, (v-cy)/fy, 1);
-    # in the base frame p_B = R^T (d r - t), so its height is d (R^T r)_z - (R^T t)_z, where
-    # (R^T x)_z is x against R's third column.
+    # A point at z-depth d on the pixel's ray is p_C = d r with r = (rx, ry, 1); in the base
+    # frame p_B = R^T (d r - t), so its height is d (R^T r)_z - (R^T t)_z, where (R^T x)_z is x
+    # against R's third column.
     col = rot[:, :, 2, None, None]  # [N, 3, 1, 1]
-    rz = col[:, 0] * (u - cx) / fx + col[:, 1] * (v - cy) / fy + col[:, 2]
+    rz = col[:, 0] * rx + col[:, 1] * ry + col[:, 2]
     tz = (trans * rot[:, :, 2]).sum(-1)[:, None, None]
     d = (plane_z + tz) / torch.where(rz.abs() > 1e-9, rz, torch.full_like(rz, float("nan")))
     ok = torch.isfinite(d) & (d > 0) & (d <= max_depth)

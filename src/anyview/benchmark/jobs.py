@@ -174,13 +174,16 @@ def preset_digest(name: str) -> str | None:
 def stale_presets(jobs: list[Job], root: Path) -> list[Job]:
     """Finished train jobs among ``jobs`` (and their dependencies) whose preset file changed
     after they ran. Runs recorded before the digest existed are not flagged."""
-    out = []
+    out, digests = [], {}  # one read of each preset file, however many runs name it
     for j in closure(jobs):
         rec = j.status(root) or {}
         preset = j.config.get("preset")
         done = j.kind == "train" and rec.get("status") == "done"
-        if done and preset and rec.get("preset_sha") and rec["preset_sha"] != preset_digest(preset):
-            out.append(j)
+        if done and preset and rec.get("preset_sha"):
+            if preset not in digests:
+                digests[preset] = preset_digest(preset)
+            if rec["preset_sha"] != digests[preset]:
+                out.append(j)
     return out
 
 

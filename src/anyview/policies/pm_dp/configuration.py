@@ -30,9 +30,8 @@ batches' point maps are built with, so that the policy learns to tolerate a misc
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-
-import numpy as np
 
 from anyview.errors import BadConfigError
 from anyview.policies.base import PolicyConfig
@@ -47,6 +46,14 @@ ENCODERS = ("small_cnn", "resnet18_gn")
 @dataclass
 class PointMapDiffusionConfig(PolicyConfig):
     policy: str = "pm_dp"
+
+
+def _number(v) -> float:
+    """``v`` as a float, NaN if it is not a number (so one range check refuses both)."""
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
 
 
 def _box(name: str, v) -> tuple[float, float, float]:
@@ -94,10 +101,7 @@ class PointMapSettings:
         lo, hi = _box("pm_box_lo", s["pm_box_lo"]), _box("pm_box_hi", s["pm_box_hi"])
         if not all(a < b for a, b in zip(lo, hi)):
             raise BadConfigError(f"policy.extra.pm_box_lo {list(lo)} must be below pm_box_hi {list(hi)} on every axis")
-        try:
-            clip = float(s["pm_clip"])
-        except (TypeError, ValueError):
-            clip = float("nan")
+        clip = _number(s["pm_clip"])
         if not clip > 0:
             raise BadConfigError(f"policy.extra.pm_clip must be a number > 0, got {s['pm_clip']!r}")
         if config.encoder not in ENCODERS:
@@ -112,12 +116,8 @@ class PointMapSettings:
             raise BadConfigError(
                 f"policy.extra.pm_depth must be one of {', '.join(DEPTH_SOURCES)}, got {s['pm_depth']!r}"
             )
-        plane_z = lo[2] if s["pm_plane_z"] is None else s["pm_plane_z"]
-        try:
-            plane_z = float(plane_z)
-        except (TypeError, ValueError):
-            plane_z = float("nan")
-        if not np.isfinite(plane_z):
+        plane_z = lo[2] if s["pm_plane_z"] is None else _number(s["pm_plane_z"])
+        if not math.isfinite(plane_z):
             raise BadConfigError(
                 f"policy.extra.pm_plane_z must be a number (base frame, metres), got {s['pm_plane_z']!r}"
             )
