@@ -56,6 +56,27 @@ def test_normalizer_maps_to_unit_range_and_back(store, tmp_path):
     np.testing.assert_array_equal(back.normalize("action", ds.action), ds.action_n)
 
 
+def test_a_dimension_that_never_varies_decodes_to_its_constant():
+    # push_stick's expert never turns the hand or opens the gripper: those action dimensions are
+    # constant. They normalise to 0, and whatever the network predicts there must decode to the
+    # constant, exactly (it once decoded 0 as constant + 0.5: a hand turned by ~70 degrees and
+    # every push_stick, plan_path and strike_ball policy at 0%).
+    rng = np.random.default_rng(0)
+    action = rng.normal(size=(50, 9)).astype(np.float32)
+    action[:, 3:7] = (0.0, 0.7071068, 0.7071068, 0.0)
+    action[:, 7:] = 0.0
+    norm = Normalizer.fit({"action": action})
+    n = norm.normalize("action", action)
+    assert np.all(n[:, 3:] == 0) and np.abs(n[:, :3]).max() <= 1 + 1e-6
+    for pred in (n, n + rng.normal(size=n.shape).astype(np.float32) * 0.3):
+        back = norm.unnormalize("action", pred)
+        np.testing.assert_array_equal(back[:, 3:], action[:, 3:])
+        tb = norm.unnormalize("action", torch.from_numpy(pred))
+        assert tb.dtype == torch.float32
+        np.testing.assert_array_equal(tb[:, 3:].numpy(), action[:, 3:])
+    np.testing.assert_allclose(norm.unnormalize("action", n), action, atol=1e-5)
+
+
 def test_splits_by_episode(store):
     train, val = split_episodes(10, 0.2, seed=3)
     assert len(val) == 2 and not set(train) & set(val) and sorted(train + val) == list(range(10))

@@ -61,12 +61,15 @@ class Normalizer:
         return np.where(varies, (x - lo) / span * 2 - 1, 0.0).astype(np.float32)
 
     def unnormalize(self, key: str, y):
+        # A dimension that never varied decodes to its constant whatever the network says: the
+        # network was trained to say 0 there, and (0 + 1) / 2 * 1 + lo would be lo + 0.5 (a
+        # gripper command half a metre open, a quaternion turned by ~70 degrees).
         span, varies = self._scale(key)
         lo = self.lo[key]
         if isinstance(y, torch.Tensor):
-            span, lo = (torch.as_tensor(a, device=y.device) for a in (span, lo))
-            return (y + 1) / 2 * span + lo
-        return ((y + 1) / 2 * span + lo).astype(np.float32)
+            span, lo, varies = (torch.as_tensor(a, device=y.device) for a in (span, lo, varies))
+            return torch.where(varies, (y + 1) / 2 * span + lo, lo.to(y.dtype).expand_as(y))
+        return np.where(varies, (y + 1) / 2 * span + lo, lo).astype(np.float32)
 
     def to_json(self) -> dict:
         return {"lo": {k: v.tolist() for k, v in self.lo.items()}, "hi": {k: v.tolist() for k, v in self.hi.items()}}
