@@ -268,3 +268,24 @@ def test_cli_refusals_are_one_line_and_never_overwrite(tmp_path):
     r = cli("import", src, "--out", out)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "already exists" in r.stderr
     np.testing.assert_array_equal(open_store(out)["data/depth"][:], before)
+
+
+def test_pm_dp_trains_on_a_real_recording_given_its_workspace_box(tmp_path):
+    # A real store's task has no registered workspace: pm_dp must be told the box that scales its
+    # point maps, and says so in one line when it is not.
+    from anyview.errors import BadConfigError
+    from anyview.train import TrainConfig, train
+
+    src = make_folder(tmp_path / "rec", episodes=2, frames=5, h=16, w=16)
+    out = tmp_path / "real.zarr"
+    assert cli("import", src, "--out", out).returncode == 0
+    policy = {"image_size": 16, "encoder_dim": 16, "state_embed_dim": 16, "down_dims": [16, 32],
+              "diffusion_step_embed_dim": 16, "n_groups": 4, "num_inference_steps": 2}  # fmt: skip
+    base = {"batch_size": 4, "epochs": 1, "max_steps": 2, "val_fraction": 0.0, "threads": 1}
+    with pytest.raises(BadConfigError, match=r"no registered workspace; set policy\.extra\.pm_box_lo"):
+        train("pm_dp", out, tmp_path / "nobox", TrainConfig.from_dict({**base, "policy": policy}), progress=False)
+    assert not (tmp_path / "nobox" / "checkpoints").exists()
+    box = {"pm_box_lo": [0.2, -0.4, -0.2], "pm_box_hi": [0.9, 0.4, 0.4]}
+    cfg = TrainConfig.from_dict({**base, "policy": {**policy, "extra": box}})
+    result = train("pm_dp", out, tmp_path / "run", cfg, progress=False)
+    assert result["steps"] == 2 and Path(result["checkpoint"]).exists()
