@@ -68,7 +68,7 @@ class Normalizer:
         lo = self.lo[key]
         if isinstance(y, torch.Tensor):
             span, lo, varies = (torch.as_tensor(a, device=y.device) for a in (span, lo, varies))
-            return torch.where(varies, (y + 1) / 2 * span + lo, lo.to(y.dtype).expand_as(y))
+            return torch.where(varies, (y + 1) / 2 * span + lo, lo)
         return np.where(varies, (y + 1) / 2 * span + lo, lo).astype(np.float32)
 
     def to_json(self) -> dict:
