@@ -540,14 +540,16 @@ def _with_background_box(cfg: TrainConfig, policy_name: str, task: str | None) -
 
 
 def _with_point_map_box(cfg: TrainConfig, policy_name: str, task: str | None) -> TrainConfig:
-    """pm_dp: ``cfg`` with the box that scales its point maps (policy.extra.pm_box_lo/hi) set to
-    the store's task workspace where it is unset, so the checkpoint alone carries it."""
-    if policy_name != "pm_dp":
+    """pm_dp (and Cal. DP with cal_input=lifted): ``cfg`` with the box that scales its point maps
+    (policy.extra.pm_box_lo/hi) set to the store's task workspace where it is unset, so the
+    checkpoint alone carries it."""
+    lifted = policy_name in ("cal_dp", "cal_fp") and cfg.policy.cal_input == "lifted"
+    if policy_name != "pm_dp" and not lifted:
         return cfg
     p = cfg.policy
     extra = dict(p.extra or {})
     if extra.get("pm_box_lo") is None or extra.get("pm_box_hi") is None:
-        ws = _task_workspace(task, "pm_dp", "policy.extra.pm_box_lo", "policy.extra.pm_box_hi")
+        ws = _task_workspace(task, policy_name, "policy.extra.pm_box_lo", "policy.extra.pm_box_hi")
         for key, v in (("pm_box_lo", ws.lo), ("pm_box_hi", ws.hi)):
             if extra.get(key) is None:
                 extra[key] = [float(x) for x in v]

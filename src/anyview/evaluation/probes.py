@@ -17,12 +17,18 @@ store they are also unseen viewpoints), with fixed sampling noise:
   the grasp position (the cube's), 5-fold over episodes; its error against the spread of the
   target (a probe that cannot beat predicting the mean means the features do not localise).
 - **keypoints**: how far the spatial-softmax keypoints move across episodes' first frames.
+- **lifted** (small-CNN encoders): the same ridge regression from the first frames' features
+  *and their calibration* (what the paper's twin is given), and from the keypoints lifted
+  through the calibration onto the table plane (what Cal. DP's ``cal_input=lifted`` twin is
+  given): whether the calibration, in either form, tells where the cube is better than the
+  image features alone.
 - **twin**: for a Cal. DP with the twin's object head (``cal_aux_weight``), that head's error on
   the objects' base-frame positions, with the true and with another episode's calibration.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -232,4 +238,36 @@ def probe(checkpoint: str | Path, seed: int = 0, dataset: str | Path | None = No
         out.update(linear_probe(feats[keep], target))
         if kps is not None:
             out["keypoint_std"] = float(kps.std(0).mean())  # in the [-1, 1] image frame
+            out.update(lifted_probe(policy, full, feats[keep], keep, target))
     return out
+
+
+@torch.no_grad()
+def lifted_probe(policy, ds, feats: np.ndarray, keep: np.ndarray, target: np.ndarray) -> dict:
+    """Linear probes of the grasp position from [image features, calibration] and from the
+    keypoints of the newest first frame lifted onto the table plane (the store's task
+    workspace box scales them; policy.extra's box when set)."""
+    from anyview.policies.cal_dp.modeling import crop_frames, lift_box, lifted_keypoints
+    from anyview.sim.tasks import TASKS
+
+    pc = policy.config
+    extra = dict(pc.extra or {})
+    if extra.get("pm_box_lo") is None:
+        task = getattr(ds, "task", None)
+        if task not in TASKS:
+            return {}
+        ws = TASKS[task].workspace
+        extra.update(pm_box_lo=[float(v) for v in ws.lo], pm_box_hi=[float(v) for v in ws.hi])
+    lo, hi, plane_z, clip = lift_box(replace(pc, extra=extra))
+    b = _batch(ds, [int(s) for s in ds.ep_start])
+    if pc.crop:
+        b = crop_frames(b, pc.crop, random=False)
+    enc = policy.obs_encoder
+    lifted = lifted_keypoints(enc, b, b["calib"], torch.tensor(lo), torch.tensor(hi), plane_z, clip)
+    newest = lifted.view(len(lifted), enc.n_images, -1)[:, -1].numpy()
+    calib = b["calib"].numpy()
+    with_calib = linear_probe(np.hstack([feats, calib[keep]]), target)
+    on_table = linear_probe(newest[keep], target)
+    return {"features_calib_probe_mean_mm": with_calib["linear_probe_mean_mm"],
+            "lifted_probe_mean_mm": on_table["linear_probe_mean_mm"],
+            "lifted_probe_median_mm": on_table["linear_probe_median_mm"]}  # fmt: skip

@@ -64,7 +64,10 @@ class PolicyConfig:
     calib_noise_clean: float = 0.5
     calib_noise_ramp: float = 0.5
     # What the twin reads of the calibration: quat (the paper: [t, q] zero-padded) or rot6d ([t] and
-    # the first two columns of R, 9 numbers: continuous, where q and -q, the same camera, differ).
+    # the first two columns of R, 9 numbers: continuous, where q and -q, the same camera, differ),
+    # or lifted (ours): [t, q] and, in the twin's condition, the frozen encoder's keypoints lifted
+    # through the told intrinsics and calibration onto the table plane, in the robot base frame
+    # (policy.extra.pm_box_lo/hi scale them; small_cnn only).
     cal_input: str = "quat"
     # Sim-only (0 = off): in stage 2 a linear head on the twin's last decoder level predicts the
     # task objects' base-frame positions. The image features say where an object is in the camera;

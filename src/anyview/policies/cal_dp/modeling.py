@@ -8,14 +8,25 @@ first (ControlNet's zero convolution): at the start of stage 2 the policy is exa
 DP, so training starts from its behaviour instead of from a perturbed one. ``"add"`` is the
 paper's plain addition. With the flow objective the same module is Cal. FP.
 
-Two levers of ours, both off by default (the paper's design): ``cal_input="rot6d"`` gives the
-twin [t, R's first two columns] instead of [t, q], and ``cal_aux_weight`` trains a linear head
-on the twin's last decoder level to say where the task objects are in the base frame.
+Levers of ours, all off by default (the paper's design): ``cal_input="rot6d"`` gives the
+twin [t, R's first two columns] instead of [t, q]; ``cal_aux_weight`` trains a linear head on the
+twin's last decoder level to say where the task objects are in the base frame; and
+``cal_input="lifted"`` hands the twin the calibration *applied* to what the frozen image encoder
+attends to. Seven numbers are a poor input for a decoder that must work out, from them and the
+image features, where in the robot's frame an image position lies: a ray-plane intersection no
+FiLM layer learns from 300 viewpoints. So each of the frozen small CNN's spatial-softmax
+attention maps yields the expected base-frame point under it, each pixel placed where its ray
+(the told intrinsics and calibration) meets the table plane, as pm_dp's ``pm_depth: plane``
+does; the points, scaled by the workspace box (``policy.extra.pm_box_lo/hi``, ``pm_plane_z``),
+enter the twin's condition through a linear layer (added to the shared condition, so the twin
+starts as before). The backbone and its keypoints stay DP's, frozen; only the twin learns to
+read them. One crop window per sample serves the image and the plane map (``_inputs``).
 """
 
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 from torch import Tensor, nn
@@ -23,16 +34,84 @@ from torch.nn import functional as F
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
+from anyview.geometry import plane_depth
+from anyview.nn.encoders import SmallCNN
 from anyview.nn.pose import quat_to_mat
 from anyview.nn.unet1d import FilmCache, UnetCondCache
 from anyview.policies.base import PolicyConfig
 from anyview.policies.dp.modeling import DiffusionPolicy
 from anyview.policies.objectives import randn
+from anyview.policies.pm_dp.configuration import PM_DEFAULTS, _number, workspace_box
+from anyview.policies.pm_dp.modeling import expected_points, point_map, pool_point_map, scale_points
 
 NOISE_SCHEDULES = ("constant", "curriculum")
 CAL_MODES = ("standard", "from_scratch", "no_freeze", "random_input")
 CAL_FUSIONS = ("zero_gate", "add")
-CAL_INPUTS = {"quat": 7, "rot6d": 9}  # the twin's input width per calibration representation
+CAL_INPUTS = {"quat": 7, "rot6d": 9, "lifted": 7}  # the twin's input width per calibration representation
+LIFT_KEYS = ("pm_box_lo", "pm_box_hi", "pm_plane_z", "pm_clip")  # policy.extra keys cal_input=lifted reads
+
+
+def lift_box(config: PolicyConfig) -> tuple[tuple[float, ...], tuple[float, ...], float, float]:
+    """(box lo, box hi, plane z, clip) of ``cal_input="lifted"`` from ``policy.extra``, checked."""
+    extra = {**PM_DEFAULTS, **dict(config.extra or {})}
+    lo, hi = workspace_box(extra, "cal_input=lifted")
+    plane_z = lo[2] if extra["pm_plane_z"] is None else _number(extra["pm_plane_z"])
+    clip = _number(extra["pm_clip"])
+    if not math.isfinite(plane_z) or not clip > 0:
+        raise BadConfigError(
+            f"policy.extra.pm_plane_z must be a number and pm_clip a number > 0, got {extra['pm_plane_z']!r}, {extra['pm_clip']!r}"
+        )
+    return lo, hi, float(plane_z), float(clip)
+
+
+def crop_frames(batch: dict[str, Tensor], crop: int, random: bool) -> dict[str, Tensor]:
+    """``batch`` with its rgb and depth [B,T,C,H,W] cropped to ``crop`` x ``crop``, one window per
+    sample for all its frames (random if ``random``, from torch's global RNG as CropAugment; else
+    the centre), and its intrinsics' principal point moved with the window. Frames already no
+    larger than ``crop`` pass unchanged."""
+    b, _, _, h, w = batch["rgb"].shape
+    if h <= crop and w <= crop:
+        return batch
+    if crop > h or crop > w:
+        raise ValueError(f"crop {crop} is larger than the image {h}x{w}")
+    if random:
+        top, left = torch.randint(0, h - crop + 1, (b,)), torch.randint(0, w - crop + 1, (b,))
+    else:
+        top, left = torch.full((b,), (h - crop) // 2), torch.full((b,), (w - crop) // 2)
+    dev = batch["rgb"].device
+    top, left = top.to(dev), left.to(dev)
+    rows = (top[:, None] + torch.arange(crop, device=dev))[:, None, None, :, None]  # [B,1,1,c,1]
+    cols = (left[:, None] + torch.arange(crop, device=dev))[:, None, None, None, :]  # [B,1,1,1,c]
+    out = dict(batch)
+    for key in ("rgb", "depth"):
+        x = batch[key]
+        out[key] = x.gather(3, rows.expand(*x.shape[:3], crop, w)).gather(4, cols.expand(*x.shape[:3], crop, crop))
+    intr = batch["intrinsics"].float().clone()
+    intr[:, 2] -= left.to(intr.dtype)
+    intr[:, 3] -= top.to(intr.dtype)
+    out["intrinsics"] = intr
+    return out
+
+
+def lifted_keypoints(
+    obs_encoder: nn.Module, batch: dict[str, Tensor], calib: Tensor, lo: Tensor, hi: Tensor, plane_z: float, clip: float
+) -> Tensor:
+    """A small-CNN ObsEncoder's keypoints of the newest frames, each the expected table-plane
+    point (base frame, scaled by the box ``lo..hi``) under its attention map, each pixel placed
+    where its ray, through ``batch["intrinsics"]`` and ``calib`` [B,7], meets z = ``plane_z``:
+    [B, n_images * K * 3]. The frames must be cropped already (:func:`crop_frames`)."""
+    rgbd = obs_encoder.rgbd_encoder
+    k = obs_encoder.n_images
+    x = rgbd.preprocess(*obs_encoder.images(batch))
+    backbone = rgbd.backbone
+    logits = backbone.pool.to_maps(backbone.features(x.contiguous(memory_format=torch.channels_last)))
+    n, _, h, w = x.shape
+    intr = batch["intrinsics"].float().repeat_interleave(k, dim=0)
+    cam = calib.float().repeat_interleave(k, dim=0)
+    xyz, valid = point_map(plane_depth(intr, cam, h, w, plane_z)[:, None], intr, cam)
+    xyz = scale_points(xyz, valid, lo, hi, clip)
+    cells, ok = pool_point_map(xyz, valid, tuple(logits.shape[-2:]))
+    return expected_points(logits.float(), cells, ok).reshape(n // k, -1)
 
 
 def _level_channels(down_dims: tuple[int, ...]) -> list[int]:
@@ -63,7 +142,20 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
                 f"calib_noise_clean must be in [0, 1) and calib_noise_ramp in [0, 1], got {config.calib_noise_clean}, {config.calib_noise_ramp}"
             )
         self.progress = 1.0  # fraction of the stage done; the trainer sets it every step
+        self.lifted = config.cal_input == "lifted"
+        if self.lifted and config.encoder != "small_cnn":
+            raise BadConfigError(f"cal_input=lifted reads the small CNN's keypoints: encoder must be small_cnn, got {config.encoder!r}")
+        lift = lift_box(config) if self.lifted else None
         super().__init__(config, normalizer)
+        self.cal_lift_proj: nn.Linear | None = None
+        if lift is not None:
+            lo, hi, self.lift_plane_z, self.lift_clip = lift
+            self.register_buffer("lift_lo", torch.tensor(lo, dtype=torch.float32), persistent=False)
+            self.register_buffer("lift_hi", torch.tensor(hi, dtype=torch.float32), persistent=False)
+            backbone = self.obs_encoder.rgbd_encoder.backbone
+            assert isinstance(backbone, SmallCNN)
+            n_kp = backbone.pool.to_maps.out_channels
+            self.cal_lift_proj = nn.Linear(self.obs_encoder.n_images * n_kp * 3, self.obs_encoder.out_dim)
         self.cal_decoder = copy.deepcopy(self.unet.decoder_modules)
         self.cal_gates: nn.ModuleList | None = None
         if config.cal_fusion == "zero_gate":
@@ -87,7 +179,7 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         """Take a trained DP's weights; the twin decoder restarts as a copy of U's decoder."""
         result = self.load_state_dict(dp_state_dict, strict=False)
         # The twin's parts are new here; so is an auxiliary object head the stage-1 DP trained without.
-        own = ("cal_decoder.", "cal_gates.", "cal_aux_head.", "aux_head.")
+        own = ("cal_decoder.", "cal_gates.", "cal_aux_head.", "cal_lift_proj.", "aux_head.")
         missing = [k for k in result.missing_keys if not k.startswith(own)]
         if missing or result.unexpected_keys:
             raise BadConfigError(
@@ -101,6 +193,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         mods: list[nn.Module] = [self.cal_decoder, self.unet.final_modules]
         if self.cal_gates is not None:
             mods.append(self.cal_gates)
+        if self.cal_lift_proj is not None:
+            mods.append(self.cal_lift_proj)
         if self.cal_aux_head is not None:
             mods.append(self.cal_aux_head)
         return mods
@@ -117,7 +211,21 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
 
     # --- the twin's input and forward -------------------------------------------------------------
 
-    def _context(self, batch: dict[str, Tensor], generator: torch.Generator | None, training: bool) -> Tensor:
+    def _inputs(self, batch: dict[str, Tensor], training: bool, generator: torch.Generator | None) -> dict[str, Tensor]:
+        # cal_input=lifted: crop here (see crop_frames), so the keypoints' plane map is the one of
+        # the pixels the encoder sees; its own crop then takes the whole, already cropped frame.
+        if not self.lifted or not self.config.crop:
+            return batch
+        return crop_frames(batch, self.config.crop, self.training)
+
+    def _lift(self, batch: dict[str, Tensor], calib: Tensor) -> Tensor:
+        return lifted_keypoints(self.obs_encoder, batch, calib, self.lift_lo, self.lift_hi, self.lift_plane_z, self.lift_clip)
+
+    def _context(
+        self, batch: dict[str, Tensor], generator: torch.Generator | None, training: bool
+    ) -> tuple[Tensor, Tensor | None]:
+        """The twin's input sequence [B, horizon, action_dim] and, with cal_input=lifted, the
+        lifted keypoints [B, n_images*K*3] (else None); both from the same told calibration."""
         calib = batch["calib"].float()
         if self.config.cal_mode == "random_input":
             # The ablation withholds the calibration both in training and at test.
@@ -125,11 +233,12 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         elif training and self.config.calib_noise > 0:
             noise = randn(tuple(calib.shape), generator, calib.device)
             calib = calib + self.noise_std(calib.shape[0], generator, calib.device)[:, None] * noise
+        lifted = self._lift(batch, calib) if self.lifted else None
         if self.config.cal_input == "rot6d":
             rot = quat_to_mat(calib[:, 3:7])
             calib = torch.cat([calib[:, :3], rot[..., 0], rot[..., 1]], dim=-1)
         padded = F.pad(calib, (0, self.config.action_dim - calib.shape[-1]))
-        return padded[:, None, :].expand(-1, self.config.horizon, -1)
+        return padded[:, None, :].expand(-1, self.config.horizon, -1), lifted
 
     def set_progress(self, fraction: float) -> None:
         self.progress = float(fraction)
@@ -144,22 +253,30 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         u = torch.rand(2, n, generator=generator, device=dev).to(device)
         return torch.where(u[0] < c.calib_noise_clean, torch.zeros_like(u[1]), u[1] * top)
 
-    def _film_cache(self, cond: Tensor) -> tuple[UnetCondCache, FilmCache]:
-        # U's cache serves both encoder passes; the twin decoder has its own FiLM weights.
-        return self.unet.precompute_cond(cond), self.cal_decoder.precompute(cond)
+    def _film_cache(self, cond: Tensor, context: object = None) -> tuple[UnetCondCache, Tensor, UnetCondCache, FilmCache]:
+        """(U's cache, the twin's condition, the caches of U's encoder and of the twin decoder for
+        it). Without lifted keypoints the twin's condition is U's and U's cache serves both
+        encoder passes; the twin decoder always has its own FiLM weights."""
+        lifted = context[1] if isinstance(context, tuple) else None
+        unet_cache = self.unet.precompute_cond(cond)
+        if lifted is None or self.cal_lift_proj is None:
+            return unet_cache, cond, unet_cache, self.cal_decoder.precompute(cond)
+        twin_cond = cond + self.cal_lift_proj(lifted)
+        return unet_cache, twin_cond, self.unet.precompute_cond(twin_cond), self.cal_decoder.precompute(twin_cond)
 
-    def _twin_levels(self, context: Tensor, t: Tensor, cond: Tensor, cache: object) -> list[Tensor]:
+    def _twin_levels(self, context: tuple[Tensor, Tensor | None], t: Tensor, cache: object) -> list[Tensor]:
         """The twin's decoder levels (before the gates): the calibration sequence through U's
-        encoder and the twin's own decoder."""
-        unet_cache, cal_cache = cache  # type: ignore[misc]
-        _, levels = self.cal_decoder(self.unet.encode(context, t, cond, unet_cache), return_levels=True, cache=cal_cache)
+        encoder and the twin's own decoder, under the twin's condition."""
+        _, twin_cond, twin_unet_cache, cal_cache = cache  # type: ignore[misc]
+        enc = self.unet.encode(context[0], t, twin_cond, twin_unet_cache)
+        _, levels = self.cal_decoder(enc, return_levels=True, cache=cal_cache)
         return levels
 
-    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: Tensor | None, cache: object) -> Tensor:
-        assert context is not None
-        unet_cache, _ = cache  # type: ignore[misc]
+    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: object, cache: object) -> Tensor:
+        assert isinstance(context, tuple)
+        unet_cache = cache[0]  # type: ignore[index]
         enc = self.unet.encode(x_t, t, cond, unet_cache)
-        levels = self._twin_levels(context, t, cond, cache)
+        levels = self._twin_levels(context, t, cache)
         if self.cal_aux_head is not None and self.training:
             self._twin_last = levels[-1]  # read by compute_loss; the diffusion loss calls _net once
         if self.cal_gates is not None:
@@ -176,7 +293,7 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         cond = self.obs_encoder(batch)
         context = self._context(batch, None, training=False)
         step = torch.full((cond.shape[0],), int(t), device=cond.device)
-        return self.cal_aux_head(self._twin_levels(context, step, cond, self._film_cache(cond))[-1].mean(-1))
+        return self.cal_aux_head(self._twin_levels(context, step, self._film_cache(cond, context))[-1].mean(-1))
 
     def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         self._twin_last = None

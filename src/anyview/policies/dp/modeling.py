@@ -96,15 +96,16 @@ class DiffusionPolicy(Policy):
         """The batch the encoder sees: its state normalised in training, raw at inference."""
         return batch
 
-    def _context(self, batch: dict[str, Tensor], generator: torch.Generator | None, training: bool) -> Tensor | None:
+    def _context(self, batch: dict[str, Tensor], generator: torch.Generator | None, training: bool) -> object:
         """Per-batch input besides the observations (the calibration sequence in Cal. DP)."""
         return None
 
-    def _film_cache(self, cond: Tensor) -> object:
-        """The global-condition half of every FiLM layer, computed once per batch (see unet1d)."""
+    def _film_cache(self, cond: Tensor, context: object = None) -> object:
+        """The global-condition half of every FiLM layer, computed once per batch (see unet1d);
+        ``context`` is :meth:`_context`'s result (the twin's condition may depend on it)."""
         return self.unet.precompute_cond(cond)
 
-    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: Tensor | None, cache: object) -> Tensor:
+    def _net(self, x_t: Tensor, t: Tensor, cond: Tensor, context: object, cache: object) -> Tensor:
         return self.unet(x_t, t, cond, cache)
 
     # --- the Policy contract ------------------------------------------------------------------
@@ -117,7 +118,7 @@ class DiffusionPolicy(Policy):
         else:
             cond = self.obs_encoder(batch)
         context = self._context(batch, generator, training=True)
-        cache = self._film_cache(cond)
+        cache = self._film_cache(cond, context)
         loss = self.objective.loss(lambda x, t: self._net(x, t, cond, context, cache), batch["action"].float(), generator)
         if self.aux_head is not None:  # sim-only: the image features must say where the object is
             pred = self.aux_head(image_features)
@@ -135,7 +136,7 @@ class DiffusionPolicy(Policy):
         cond = self.obs_encoder(obs)
         context = self._context(obs, generator, training=False)
         # The condition is fixed across the denoising steps: project it through FiLM only once.
-        cache = self._film_cache(cond)
+        cache = self._film_cache(cond, context)
         shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
         x = self.objective.sample(lambda x, t: self._net(x, t, cond, context, cache), shape, generator, cond.device)
         return self.normalizer.unnormalize("action", x)

@@ -66,6 +66,20 @@ def _box(name: str, v) -> tuple[float, float, float]:
     return t  # type: ignore[return-value]
 
 
+def workspace_box(extra: dict, who: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(lo, hi) of the point-map box ``pm_box_lo`` / ``pm_box_hi`` in ``extra``, checked; ``who``
+    (the policy needing it) names it in the error."""
+    if extra.get("pm_box_lo") is None or extra.get("pm_box_hi") is None:
+        raise BadConfigError(
+            f"{who} needs the workspace box policy.extra.pm_box_lo/pm_box_hi "
+            "(`anyview train` fills them from the store's task workspace)"
+        )
+    lo, hi = _box("pm_box_lo", extra["pm_box_lo"]), _box("pm_box_hi", extra["pm_box_hi"])
+    if not all(a < b for a, b in zip(lo, hi)):
+        raise BadConfigError(f"policy.extra.pm_box_lo {list(lo)} must be below pm_box_hi {list(hi)} on every axis")
+    return lo, hi
+
+
 @dataclass(frozen=True)
 class PointMapSettings:
     keypoints: str
@@ -93,14 +107,7 @@ class PointMapSettings:
             )
         if not isinstance(s["pm_relative"], bool):
             raise BadConfigError(f"policy.extra.pm_relative must be true or false, got {s['pm_relative']!r}")
-        if s["pm_box_lo"] is None or s["pm_box_hi"] is None:
-            raise BadConfigError(
-                "pm_dp needs the workspace box policy.extra.pm_box_lo/pm_box_hi "
-                "(`anyview train` fills them from the store's task workspace)"
-            )
-        lo, hi = _box("pm_box_lo", s["pm_box_lo"]), _box("pm_box_hi", s["pm_box_hi"])
-        if not all(a < b for a, b in zip(lo, hi)):
-            raise BadConfigError(f"policy.extra.pm_box_lo {list(lo)} must be below pm_box_hi {list(hi)} on every axis")
+        lo, hi = workspace_box(s, "pm_dp")
         clip = _number(s["pm_clip"])
         if not clip > 0:
             raise BadConfigError(f"policy.extra.pm_clip must be a number > 0, got {s['pm_clip']!r}")
