@@ -13,7 +13,7 @@ import torch
 from policy_helpers import TINY_DIFFUSION, TINY_HORIZON, TINY_N_OBS, predict, tiny_normalizer
 
 from anyview import geometry as geo
-from anyview.errors import BadConfigError
+from anyview.errors import BadConfigError, UnknownNameError
 from anyview.policies import make_policy
 from anyview.sim.camera import Camera
 from anyview.sim.tasks import TASKS
@@ -119,6 +119,25 @@ def test_lifted_twin_starts_as_the_dp_and_learns_to_read_the_calibration() -> No
     assert not torch.allclose(predict(cal, batch), predict(cal, moved), atol=1e-4)
 
 
+def test_the_copied_encoder_trains_and_the_dps_stays() -> None:
+    dp = build(DP)
+    cal = stage2(dp, cal_lift_encoder="copy")
+    batch = make_batch()
+    assert torch.equal(predict(cal, batch), predict(dp, batch))
+    frozen = cal.obs_encoder.rgbd_encoder.backbone
+    assert all(torch.equal(a, b) for a, b in zip(cal.cal_backbone.parameters(), frozen.parameters()))
+    cal.train()
+    opt = torch.optim.Adam(cal.trainable_parameters(), lr=1e-2)
+    for _ in range(3):
+        loss = cal.compute_loss(batch, generator=torch.Generator().manual_seed(7))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    dp_backbone = dp.obs_encoder.rgbd_encoder.backbone
+    assert all(torch.equal(a, b) for a, b in zip(frozen.parameters(), dp_backbone.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(cal.cal_backbone.parameters(), frozen.parameters()))
+
+
 def test_lifted_settings_are_refused_in_one_line() -> None:
     with pytest.raises(BadConfigError, match="pm_box_lo/pm_box_hi"):
         build(replace(LIFTED, extra={}))
@@ -126,6 +145,8 @@ def test_lifted_settings_are_refused_in_one_line() -> None:
         build(replace(LIFTED, extra={"pm_box_lo": HI, "pm_box_hi": LO}))
     with pytest.raises(BadConfigError, match="small_cnn"):
         build(replace(LIFTED, encoder="resnet18_gn"))
+    with pytest.raises(UnknownNameError, match="lifted-keypoint encoder"):
+        build(replace(LIFTED, cal_lift_encoder="twin"))
     with pytest.raises(BadConfigError, match="pm_clip"):
         build(replace(LIFTED, extra={**BOX, "pm_clip": "x"}))
 

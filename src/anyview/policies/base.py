@@ -69,6 +69,9 @@ class PolicyConfig:
     # through the told intrinsics and calibration onto the table plane, in the robot base frame
     # (policy.extra.pm_box_lo/hi scale them; small_cnn only).
     cal_input: str = "quat"
+    # cal_input=lifted: whose keypoints are lifted — frozen (the stage-1 DP's encoder, as trained)
+    # or copy (a trainable copy of it, ControlNet's twin encoder, learning where to attend).
+    cal_lift_encoder: str = "frozen"
     # Sim-only (0 = off): in stage 2 a linear head on the twin's last decoder level predicts the
     # task objects' base-frame positions. The image features say where an object is in the camera;
     # this asks the twin to turn that into the base frame, which takes the calibration.

@@ -19,8 +19,10 @@ attention maps yields the expected base-frame point under it, each pixel placed 
 (the told intrinsics and calibration) meets the table plane, as pm_dp's ``pm_depth: plane``
 does; the points, scaled by the workspace box (``policy.extra.pm_box_lo/hi``, ``pm_plane_z``),
 enter the twin's condition through a linear layer (added to the shared condition, so the twin
-starts as before). The backbone and its keypoints stay DP's, frozen; only the twin learns to
-read them. One crop window per sample serves the image and the plane map (``_inputs``).
+starts as before). With ``cal_lift_encoder="frozen"`` the keypoints are the stage-1 DP's and
+only the twin learns to read them; with ``"copy"`` they come from a trainable copy of DP's
+backbone (ControlNet's trainable encoder copy), which can learn where to attend. One crop window
+per sample serves the image and the plane map (``_inputs``).
 """
 
 from __future__ import annotations
@@ -47,8 +49,8 @@ from anyview.policies.pm_dp.modeling import expected_points, point_map, pool_poi
 NOISE_SCHEDULES = ("constant", "curriculum")
 CAL_MODES = ("standard", "from_scratch", "no_freeze", "random_input")
 CAL_FUSIONS = ("zero_gate", "add")
+LIFT_ENCODERS = ("frozen", "copy")
 CAL_INPUTS = {"quat": 7, "rot6d": 9, "lifted": 7}  # the twin's input width per calibration representation
-LIFT_KEYS = ("pm_box_lo", "pm_box_hi", "pm_plane_z", "pm_clip")  # policy.extra keys cal_input=lifted reads
 
 
 def lift_box(config: PolicyConfig) -> tuple[tuple[float, ...], tuple[float, ...], float, float]:
@@ -94,16 +96,24 @@ def crop_frames(batch: dict[str, Tensor], crop: int, random: bool) -> dict[str, 
 
 
 def lifted_keypoints(
-    obs_encoder: nn.Module, batch: dict[str, Tensor], calib: Tensor, lo: Tensor, hi: Tensor, plane_z: float, clip: float
+    obs_encoder: nn.Module,
+    batch: dict[str, Tensor],
+    calib: Tensor,
+    lo: Tensor,
+    hi: Tensor,
+    plane_z: float,
+    clip: float,
+    backbone: nn.Module | None = None,
 ) -> Tensor:
     """A small-CNN ObsEncoder's keypoints of the newest frames, each the expected table-plane
     point (base frame, scaled by the box ``lo..hi``) under its attention map, each pixel placed
     where its ray, through ``batch["intrinsics"]`` and ``calib`` [B,7], meets z = ``plane_z``:
-    [B, n_images * K * 3]. The frames must be cropped already (:func:`crop_frames`)."""
+    [B, n_images * K * 3]. The frames must be cropped already (:func:`crop_frames`). ``backbone``
+    (a SmallCNN; default: the encoder's own) gives the attention maps."""
     rgbd = obs_encoder.rgbd_encoder
     k = obs_encoder.n_images
     x = rgbd.preprocess(*obs_encoder.images(batch))
-    backbone = rgbd.backbone
+    backbone = rgbd.backbone if backbone is None else backbone
     logits = backbone.pool.to_maps(backbone.features(x.contiguous(memory_format=torch.channels_last)))
     n, _, h, w = x.shape
     intr = batch["intrinsics"].float().repeat_interleave(k, dim=0)
@@ -145,9 +155,12 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         self.lifted = config.cal_input == "lifted"
         if self.lifted and config.encoder != "small_cnn":
             raise BadConfigError(f"cal_input=lifted reads the small CNN's keypoints: encoder must be small_cnn, got {config.encoder!r}")
+        if config.cal_lift_encoder not in LIFT_ENCODERS:
+            raise UnknownNameError("lifted-keypoint encoder", config.cal_lift_encoder, LIFT_ENCODERS)
         lift = lift_box(config) if self.lifted else None
         super().__init__(config, normalizer)
         self.cal_lift_proj: nn.Linear | None = None
+        self.cal_backbone: nn.Module | None = None  # cal_lift_encoder=copy: the twin's own encoder
         if lift is not None:
             lo, hi, self.lift_plane_z, self.lift_clip = lift
             self.register_buffer("lift_lo", torch.tensor(lo, dtype=torch.float32), persistent=False)
@@ -156,6 +169,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             assert isinstance(backbone, SmallCNN)
             n_kp = backbone.pool.to_maps.out_channels
             self.cal_lift_proj = nn.Linear(self.obs_encoder.n_images * n_kp * 3, self.obs_encoder.out_dim)
+            if config.cal_lift_encoder == "copy":
+                self.cal_backbone = copy.deepcopy(backbone)
         self.cal_decoder = copy.deepcopy(self.unet.decoder_modules)
         self.cal_gates: nn.ModuleList | None = None
         if config.cal_fusion == "zero_gate":
@@ -179,13 +194,15 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         """Take a trained DP's weights; the twin decoder restarts as a copy of U's decoder."""
         result = self.load_state_dict(dp_state_dict, strict=False)
         # The twin's parts are new here; so is an auxiliary object head the stage-1 DP trained without.
-        own = ("cal_decoder.", "cal_gates.", "cal_aux_head.", "cal_lift_proj.", "aux_head.")
+        own = ("cal_decoder.", "cal_gates.", "cal_aux_head.", "cal_lift_proj.", "cal_backbone.", "aux_head.")
         missing = [k for k in result.missing_keys if not k.startswith(own)]
         if missing or result.unexpected_keys:
             raise BadConfigError(
                 f"not a stage-1 DP state dict: missing {missing[:5]}, unexpected {result.unexpected_keys[:5]}"
             )
         self.cal_decoder.load_state_dict(self.unet.decoder_modules.state_dict())
+        if self.cal_backbone is not None:
+            self.cal_backbone.load_state_dict(self.obs_encoder.rgbd_encoder.backbone.state_dict())
         self._zero_gates()
 
     def _stage2_modules(self) -> list[nn.Module]:
@@ -195,6 +212,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             mods.append(self.cal_gates)
         if self.cal_lift_proj is not None:
             mods.append(self.cal_lift_proj)
+        if self.cal_backbone is not None:
+            mods.append(self.cal_backbone)
         if self.cal_aux_head is not None:
             mods.append(self.cal_aux_head)
         return mods
@@ -219,7 +238,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         return crop_frames(batch, self.config.crop, self.training)
 
     def _lift(self, batch: dict[str, Tensor], calib: Tensor) -> Tensor:
-        return lifted_keypoints(self.obs_encoder, batch, calib, self.lift_lo, self.lift_hi, self.lift_plane_z, self.lift_clip)
+        return lifted_keypoints(self.obs_encoder, batch, calib, self.lift_lo, self.lift_hi, self.lift_plane_z,
+                                self.lift_clip, self.cal_backbone)  # fmt: skip
 
     def _context(
         self, batch: dict[str, Tensor], generator: torch.Generator | None, training: bool
