@@ -29,15 +29,19 @@ ABBREV = dict(zip(PAPER_TASKS, ("P.C.", "P.D.", "C.F.", "P.S.", "A.B.", "P.P.", 
 LABEL = {"bct": "BC-T", "act": "ACT", "dp": "DP", "fp": "FP", "dp3": "DP3", "cal_dp": "Cal. DP", "cal_fp": "Cal. FP",
          "stn_dp": "STN + DP", "stn_bct": "STN + BC-T", "pm_dp": "PM-DP (ours)",
          "pm_dp_plane": "PM-DP, no depth (ours)", "cal_dp_lifted": "Cal. DP, lifted twin (ours)",
+         "cal_dp_lifted_copy": "Cal. DP, lifted twin, own encoder (ours)",
          "calib_est": "calibration estimator"}  # fmt: skip
 METHODS = tuple(LABEL)
 # Methods that are a policy with settings of its own: (policy, its overrides). pm_dp_plane reads
 # no depth image; its pixels go where their rays meet the table (policy.extra.pm_depth=plane).
 # cal_dp_lifted is Cal. DP whose twin is told the calibration applied to the frozen DP's
-# keypoints (policy.cal_input=lifted), on table2's DP as its stage 1.
+# keypoints (policy.cal_input=lifted), on table2's DP as its stage 1; cal_dp_lifted_copy lifts
+# the keypoints of a trainable copy of DP's encoder instead (policy.cal_lift_encoder=copy).
+LIFTED = "policy.cal_input=lifted"
 VARIANTS = {"pm_dp_plane": ("pm_dp", ("policy.extra.pm_depth=plane",)),
-            "cal_dp_lifted": ("cal_dp", ("policy.cal_input=lifted",))}  # fmt: skip
-CAL_BASE = {"cal_dp": "dp", "cal_fp": "fp", "cal_dp_lifted": "dp"}
+            "cal_dp_lifted": ("cal_dp", (LIFTED,)),
+            "cal_dp_lifted_copy": ("cal_dp", (LIFTED, "policy.cal_lift_encoder=copy"))}  # fmt: skip
+CAL_BASE = {"cal_dp": "dp", "cal_fp": "fp", "cal_dp_lifted": "dp", "cal_dp_lifted_copy": "dp"}
 
 
 @dataclass(frozen=True)
@@ -85,6 +89,7 @@ SCALES = {
             "fp": (BASE_AUX,),
             "cal_dp": ("max_steps=2000", BASE_AUX),
             "cal_dp_lifted": ("max_steps=2000", BASE_AUX),
+            "cal_dp_lifted_copy": ("max_steps=2000", BASE_AUX),
             "cal_fp": ("max_steps=2000", BASE_AUX),
             "act": ("max_steps=1600",),
             "dp3": ("max_steps=1600",),
