@@ -136,6 +136,21 @@ def test_the_copied_encoder_trains_and_the_dps_stays() -> None:
     dp_backbone = dp.obs_encoder.rgbd_encoder.backbone
     assert all(torch.equal(a, b) for a, b in zip(frozen.parameters(), dp_backbone.parameters()))
     assert any(not torch.equal(a, b) for a, b in zip(cal.cal_backbone.parameters(), frozen.parameters()))
+    assert cal.cal_lift_aux is None  # no object loss in this config
+
+
+def test_the_copied_encoder_learns_the_objects_from_its_lifted_keypoints() -> None:
+    # With the preset's object loss the copy's keypoints must say where the objects are; behind
+    # closed zero gates that head's gradient is the only one reaching the copy at the first step.
+    dp = build(replace(DP, aux_object_weight=1.0, aux_object_dim=3, aux_object_frame="base"))
+    cal = stage2(dp, cal_lift_encoder="copy", aux_object_weight=1.0, aux_object_dim=3, aux_object_frame="base")
+    assert cal.cal_lift_aux is not None and cal.cal_lift_aux.weight.requires_grad
+    batch = dict(make_batch(), object_base=torch.randn(B, 3, generator=torch.Generator().manual_seed(5)))
+    cal.train()
+    loss = cal.compute_loss(batch, generator=torch.Generator().manual_seed(7))
+    loss.backward()
+    grads = [p.grad for p in cal.cal_backbone.parameters()]
+    assert any(g is not None and g.abs().sum() > 0 for g in grads)
 
 
 def test_lifted_settings_are_refused_in_one_line() -> None:

@@ -161,6 +161,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         super().__init__(config, normalizer)
         self.cal_lift_proj: nn.Linear | None = None
         self.cal_backbone: nn.Module | None = None  # cal_lift_encoder=copy: the twin's own encoder
+        self.cal_lift_aux: nn.Linear | None = None  # ... and its base-frame object head
+        self._lifted_last: Tensor | None = None  # the lifted keypoints of the latest training forward
         if lift is not None:
             lo, hi, self.lift_plane_z, self.lift_clip = lift
             self.register_buffer("lift_lo", torch.tensor(lo, dtype=torch.float32), persistent=False)
@@ -171,6 +173,10 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             self.cal_lift_proj = nn.Linear(self.obs_encoder.n_images * n_kp * 3, self.obs_encoder.out_dim)
             if config.cal_lift_encoder == "copy":
                 self.cal_backbone = copy.deepcopy(backbone)
+                if config.aux_object_weight > 0:
+                    # The preset's sim-only object loss, on the copy's own keypoints: pm_dp's base-frame
+                    # head (6% -> 98% on pick_cube) is what teaches attention to sit on the object.
+                    self.cal_lift_aux = nn.Linear(n_kp * 3, config.aux_object_dim)
         self.cal_decoder = copy.deepcopy(self.unet.decoder_modules)
         self.cal_gates: nn.ModuleList | None = None
         if config.cal_fusion == "zero_gate":
@@ -194,7 +200,7 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         """Take a trained DP's weights; the twin decoder restarts as a copy of U's decoder."""
         result = self.load_state_dict(dp_state_dict, strict=False)
         # The twin's parts are new here; so is an auxiliary object head the stage-1 DP trained without.
-        own = ("cal_decoder.", "cal_gates.", "cal_aux_head.", "cal_lift_proj.", "cal_backbone.", "aux_head.")
+        own = ("cal_decoder.", "cal_gates.", "cal_aux_head.", "cal_lift_proj.", "cal_backbone.", "cal_lift_aux.", "aux_head.")
         missing = [k for k in result.missing_keys if not k.startswith(own)]
         if missing or result.unexpected_keys:
             raise BadConfigError(
@@ -214,6 +220,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             mods.append(self.cal_lift_proj)
         if self.cal_backbone is not None:
             mods.append(self.cal_backbone)
+        if self.cal_lift_aux is not None:
+            mods.append(self.cal_lift_aux)
         if self.cal_aux_head is not None:
             mods.append(self.cal_aux_head)
         return mods
@@ -299,6 +307,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         levels = self._twin_levels(context, t, cache)
         if self.cal_aux_head is not None and self.training:
             self._twin_last = levels[-1]  # read by compute_loss; the diffusion loss calls _net once
+        if self.cal_lift_aux is not None and self.training:
+            self._lifted_last = context[1]
         if self.cal_gates is not None:
             levels = [gate(level) for gate, level in zip(self.cal_gates, levels)]
         return self.unet.final(self.unet.decode(enc, residuals=levels, cache=unet_cache))
@@ -316,8 +326,14 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         return self.cal_aux_head(self._twin_levels(context, step, self._film_cache(cond, context))[-1].mean(-1))
 
     def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
-        self._twin_last = None
+        self._twin_last = self._lifted_last = None
         loss = super().compute_loss(batch, generator)
+        if self.cal_lift_aux is not None and self._lifted_last is not None:
+            newest = self._lifted_last.view(self._lifted_last.shape[0], self.obs_encoder.n_images, -1)[:, -1]
+            pred = self.cal_lift_aux(newest)
+            target = batch["object_base"][:, : pred.shape[1]].float()
+            loss = loss + self.config.aux_object_weight * F.mse_loss(pred, target)
+            self._lifted_last = None
         if self.cal_aux_head is not None and self._twin_last is not None:
             pred = self.cal_aux_head(self._twin_last.mean(-1))  # [B, C, T] -> [B, C]: over the horizon
             target = batch["object_base"][:, : pred.shape[1]].float()
