@@ -200,3 +200,33 @@ def test_train_both_stages_and_evaluate_one_episode(tmp_path) -> None:
     r = lifted_probe(dp, ds, feats[keep], keep, ds.action[grasp_steps(ds)[keep], :3])
     assert set(r) == {"features_calib_probe_mean_mm", "lifted_probe_mean_mm", "lifted_probe_median_mm"}
     assert all(np.isfinite(v) and v > 0 for v in r.values())
+
+
+def test_stage2_on_another_store_keeps_stage1s_normaliser(tmp_path) -> None:
+    # Cross-fitting (stage 2 on episodes stage 1 never saw) must not refit the units the frozen DP
+    # reads and writes; a store of another task is refused before anything is written.
+    from anyview.data.dataset import FreeViewDataset, Normalizer
+    from anyview.data.generate import generate
+    from anyview.train import TrainConfig, load_checkpoint, train
+
+    generate("pick_cube", 3, tmp_path / "a.zarr", image_size=32, workers=1, progress=False)
+    generate("pick_cube", 3, tmp_path / "b.zarr", image_size=32, seed=50, workers=1, progress=False)
+    generate("pull_drawer", 2, tmp_path / "c.zarr", image_size=32, workers=1, progress=False)
+    policy = {"image_size": 32, "encoder_dim": 16, "state_embed_dim": 16, "down_dims": [16, 32, 64],
+              "diffusion_step_embed_dim": 16, "n_groups": 4, "num_inference_steps": 2, "n_obs": 2,
+              "n_obs_images": 1, "horizon": 8, "crop": 28}  # fmt: skip
+    cfg = TrainConfig.from_dict({"batch_size": 8, "epochs": 1, "warmup_steps": 1, "log_every": 1, "max_steps": 1,
+                                 "val_fraction": 0.0, "policy": policy})  # fmt: skip
+    old = torch.get_num_threads()
+    train("dp", tmp_path / "a.zarr", tmp_path / "dp", cfg, progress=False)
+    train("cal_dp", tmp_path / "b.zarr", tmp_path / "cal", cfg, init=tmp_path / "dp", progress=False)
+    with pytest.raises(BadConfigError, match="trained on task 'pick_cube'"):
+        train("cal_dp", tmp_path / "c.zarr", tmp_path / "bad", cfg, init=tmp_path / "dp", progress=False)
+    torch.set_num_threads(old)
+    assert not (tmp_path / "bad").exists()
+    want = Normalizer.from_json(load_checkpoint(tmp_path / "dp")["normalizer"])
+    got = Normalizer.from_json(load_checkpoint(tmp_path / "cal")["normalizer"])
+    refit = FreeViewDataset(tmp_path / "b.zarr", n_obs=2, horizon=8).normalizer  # what b alone would give
+    assert not np.array_equal(refit.lo["state"], want.lo["state"])  # (so the check below can fail)
+    for key in ("state", "action"):
+        assert np.array_equal(got.lo[key], want.lo[key]) and np.array_equal(got.hi[key], want.hi[key])

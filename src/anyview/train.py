@@ -442,7 +442,9 @@ def write_curves(run: Path) -> None:
     plt.close(fig)
 
 
-def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, canonical: bool = False):
+def _datasets(
+    dataset: str | Path, cfg: TrainConfig, task: str | None = None, canonical: bool = False, normalizer: Normalizer | None = None
+):
     from anyview.data.store import open_store
 
     n = open_store(dataset)["meta/episode_ends"].shape[0]
@@ -450,7 +452,7 @@ def _datasets(dataset: str | Path, cfg: TrainConfig, task: str | None = None, ca
     p = cfg.policy
     ds = FreeViewDataset(
         dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical, privileged=p.privileged,
-        object_target=_object_heads(p), drop_idle=cfg.drop_idle_frames,
+        object_target=_object_heads(p), drop_idle=cfg.drop_idle_frames, normalizer=normalizer,
     )
     if ds.rgb.shape[1] != p.image_size:
         raise BadConfigError(f"{dataset} has {ds.rgb.shape[1]} px images; the policy expects image_size={p.image_size}")
@@ -610,7 +612,13 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     base_name = "dp" if policy_name == "cal_dp" else "fp"
     if init_ck is not None and init_ck["policy_config"]["policy"] != base_name:
         raise TrainingError(f"--init {init} is a {init_ck['policy_config']['policy']} checkpoint; {policy_name} needs a trained {base_name}")
-    ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"))  # STN: canonical frames
+    # Stage 2 keeps its stage 1's normaliser: the frozen DP reads states and writes actions in the
+    # units it was trained in, whichever store stage 2 trains on.
+    init_norm = Normalizer.from_json(init_ck["normalizer"]) if init_ck is not None else None
+    ds, train_eps, val_eps = _datasets(dataset, cfg, canonical=policy_name.startswith("stn_"), normalizer=init_norm)  # STN: canonical frames
+    init_task = init_ck.get("data", {}).get("task") if init_ck is not None else None
+    if init_task is not None and init_task != ds.task:
+        raise BadConfigError(f"--init {init} was trained on task {init_task!r}; {dataset} holds {ds.task!r}")
     if cfg.policy.privileged:  # state = 9-D robot state + the store's K object-pose values
         cfg = replace(cfg, policy=replace(cfg.policy, state_dim=int(ds.state.shape[1])))
     if _object_heads(cfg.policy):  # the heads' width: 3 per object
