@@ -140,7 +140,9 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             raise UnknownNameError("calibration input", config.cal_input, tuple(CAL_INPUTS))
         width = config.calib_dim if config.cal_input == "quat" else CAL_INPUTS[config.cal_input]
         if width > config.action_dim:
-            raise BadConfigError(f"the {config.cal_input} calibration ({width} numbers) does not fit in action_dim {config.action_dim}")
+            raise BadConfigError(
+                f"the {config.cal_input} calibration ({width} numbers) does not fit in action_dim {config.action_dim}"
+            )
         if config.cal_aux_weight < 0:
             raise BadConfigError(f"cal_aux_weight must be >= 0, got {config.cal_aux_weight}")
         if config.calib_noise < 0:
@@ -154,7 +156,9 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         self.progress = 1.0  # fraction of the stage done; the trainer sets it every step
         self.lifted = config.cal_input == "lifted"
         if self.lifted and config.encoder != "small_cnn":
-            raise BadConfigError(f"cal_input=lifted reads the small CNN's keypoints: encoder must be small_cnn, got {config.encoder!r}")
+            raise BadConfigError(
+                f"cal_input=lifted reads the small CNN's keypoints: encoder must be small_cnn, got {config.encoder!r}"
+            )
         if config.cal_lift_encoder not in LIFT_ENCODERS:
             raise UnknownNameError("lifted-keypoint encoder", config.cal_lift_encoder, LIFT_ENCODERS)
         lift = lift_box(config) if self.lifted else None
@@ -200,7 +204,15 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         """Take a trained DP's weights; the twin decoder restarts as a copy of U's decoder."""
         result = self.load_state_dict(dp_state_dict, strict=False)
         # The twin's parts are new here; so is an auxiliary object head the stage-1 DP trained without.
-        own = ("cal_decoder.", "cal_gates.", "cal_aux_head.", "cal_lift_proj.", "cal_backbone.", "cal_lift_aux.", "aux_head.")
+        own = (
+            "cal_decoder.",
+            "cal_gates.",
+            "cal_aux_head.",
+            "cal_lift_proj.",
+            "cal_backbone.",
+            "cal_lift_aux.",
+            "aux_head.",
+        )
         missing = [k for k in result.missing_keys if not k.startswith(own)]
         if missing or result.unexpected_keys:
             raise BadConfigError(
@@ -281,7 +293,9 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         u = torch.rand(2, n, generator=generator, device=dev).to(device)
         return torch.where(u[0] < c.calib_noise_clean, torch.zeros_like(u[1]), u[1] * top)
 
-    def _film_cache(self, cond: Tensor, context: object = None) -> tuple[UnetCondCache, Tensor, UnetCondCache, FilmCache]:
+    def _film_cache(
+        self, cond: Tensor, context: object = None
+    ) -> tuple[UnetCondCache, Tensor, UnetCondCache, FilmCache]:
         """(U's cache, the twin's condition, the caches of U's encoder and of the twin decoder for
         it). Without lifted keypoints the twin's condition is U's and U's cache serves both
         encoder passes; the twin decoder always has its own FiLM weights."""
