@@ -47,3 +47,19 @@ def fit_one_batch(policy, batch, steps: int, lr: float) -> list[float]:
         losses.append(loss.item())
     policy.eval()
     return losses
+
+
+def train_steps(policy, batch, n: int, lr: float = 1e-3) -> list[float]:
+    """``n`` Adam steps at a constant ``lr`` on the policy's trainable parameters (stage 2 trains
+    only the twin), fixed noise; the losses per step. Leaves the policy in eval mode."""
+    policy.train()
+    opt = torch.optim.Adam(policy.trainable_parameters(), lr=lr)
+    losses = []
+    for _ in range(n):
+        loss = policy.compute_loss(batch, generator=torch.Generator().manual_seed(7))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    policy.eval()
+    return losses

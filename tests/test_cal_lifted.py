@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from policy_helpers import TINY_DIFFUSION, TINY_HORIZON, TINY_N_OBS, predict, tiny_normalizer
+from policy_helpers import TINY_DIFFUSION, TINY_HORIZON, TINY_N_OBS, predict, tiny_normalizer, train_steps
 
 from anyview import geometry as geo
 from anyview.errors import BadConfigError, UnknownNameError
@@ -105,14 +105,7 @@ def test_lifted_twin_starts_as_the_dp_and_learns_to_read_the_calibration() -> No
     assert cal.cal_lift_proj is not None and cal.cal_lift_proj.weight.requires_grad
     assert not any(p.requires_grad for p in cal.obs_encoder.parameters())  # DP's keypoints stay DP's
     before = cal.cal_lift_proj.weight.detach().clone()
-    cal.train()
-    opt = torch.optim.Adam(cal.trainable_parameters(), lr=1e-2)
-    for _ in range(5):
-        loss = cal.compute_loss(batch, generator=torch.Generator().manual_seed(7))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    cal.eval()
+    train_steps(cal, batch, 5, lr=1e-2)
     assert not torch.equal(cal.cal_lift_proj.weight, before)
     # The same images told another camera: other table points, another action chunk.
     moved = dict(batch, calib=batch["calib"] + torch.tensor([0.05, 0.0, 0.0, 0, 0, 0, 0]))
@@ -126,13 +119,7 @@ def test_the_copied_encoder_trains_and_the_dps_stays() -> None:
     assert torch.equal(predict(cal, batch), predict(dp, batch))
     frozen = cal.obs_encoder.rgbd_encoder.backbone
     assert all(torch.equal(a, b) for a, b in zip(cal.cal_backbone.parameters(), frozen.parameters()))
-    cal.train()
-    opt = torch.optim.Adam(cal.trainable_parameters(), lr=1e-2)
-    for _ in range(3):
-        loss = cal.compute_loss(batch, generator=torch.Generator().manual_seed(7))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    train_steps(cal, batch, 3, lr=1e-2)
     dp_backbone = dp.obs_encoder.rgbd_encoder.backbone
     assert all(torch.equal(a, b) for a, b in zip(frozen.parameters(), dp_backbone.parameters()))
     assert any(not torch.equal(a, b) for a, b in zip(cal.cal_backbone.parameters(), frozen.parameters()))

@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import pytest
 import torch
-from policy_helpers import TINY_DIFFUSION, TINY_HORIZON, TINY_N_OBS, TINY_SIZE, predict, tiny_normalizer
+from policy_helpers import TINY_DIFFUSION, TINY_HORIZON, TINY_N_OBS, TINY_SIZE, predict, tiny_normalizer, train_steps
 
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
@@ -50,20 +50,6 @@ def stage2(normalizer: Normalizer, dp: DiffusionPolicy, **overrides) -> Calibrat
     cal.load_stage1(dp.state_dict())
     cal.start_stage2()
     return cal
-
-
-def train_steps(policy, batch, n: int, lr: float = 1e-3) -> list[float]:
-    policy.train()
-    opt = torch.optim.Adam(policy.trainable_parameters(), lr=lr)
-    losses = []
-    for _ in range(n):
-        loss = policy.compute_loss(batch, generator=torch.Generator().manual_seed(7))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(loss.item())
-    policy.eval()
-    return losses
 
 
 @pytest.mark.parametrize("name", (*DIFFUSION_POLICIES, "dp3"))  # bct, act: deterministic at test time
