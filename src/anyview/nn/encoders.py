@@ -63,15 +63,21 @@ class CropAugment(nn.Module):
         return self._gather(x, top, left)
 
     def _gather(self, x: torch.Tensor, top: torch.Tensor, left: torch.Tensor) -> torch.Tensor:
-        dev = x.device
-        rows = (top.to(dev)[:, None] + torch.arange(self.crop_h, device=dev))[:, :, None]  # [N,ch,1]
-        cols = (left.to(dev)[:, None] + torch.arange(self.crop_w, device=dev))[:, None, :]  # [N,1,cw]
-        batch = torch.arange(x.shape[0], device=dev)[:, None, None]
-        # Advanced indices split by the channel slice put the indexed dims first: [N,ch,cw,C].
-        return x[batch, :, rows, cols].permute(0, 3, 1, 2).contiguous()
+        return crop_windows(x, top, left, self.crop_h, self.crop_w)
 
     def extra_repr(self) -> str:
         return f"crop_size=({self.crop_h}, {self.crop_w})"
+
+
+def crop_windows(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """``x`` [N,C,H,W] cropped to one ``height`` x ``width`` window per image, its corner at
+    (``top[i]``, ``left[i]``) [N]."""
+    dev = x.device
+    rows = (top.to(dev)[:, None] + torch.arange(height, device=dev))[:, :, None]  # [N,h,1]
+    cols = (left.to(dev)[:, None] + torch.arange(width, device=dev))[:, None, :]  # [N,1,w]
+    batch = torch.arange(x.shape[0], device=dev)[:, None, None]
+    # Advanced indices split by the channel slice put the indexed dims first: [N,h,w,C].
+    return x[batch, :, rows, cols].permute(0, 3, 1, 2).contiguous()
 
 
 class RgbdEncoder(nn.Module):

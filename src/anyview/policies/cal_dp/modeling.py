@@ -37,7 +37,7 @@ from torch.nn import functional as F
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
 from anyview.geometry import plane_depth
-from anyview.nn.encoders import SmallCNN
+from anyview.nn.encoders import SmallCNN, crop_windows
 from anyview.nn.pose import quat_to_mat
 from anyview.nn.unet1d import FilmCache, UnetCondCache
 from anyview.policies.base import PolicyConfig
@@ -80,17 +80,13 @@ def crop_frames(batch: dict[str, Tensor], crop: int, random: bool) -> dict[str, 
         top, left = torch.randint(0, h - crop + 1, (b,)), torch.randint(0, w - crop + 1, (b,))
     else:
         top, left = torch.full((b,), (h - crop) // 2), torch.full((b,), (w - crop) // 2)
-    dev = batch["rgb"].device
-    top, left = top.to(dev), left.to(dev)
-    rows = (top[:, None] + torch.arange(crop, device=dev))[:, None, None, :, None]  # [B,1,1,c,1]
-    cols = (left[:, None] + torch.arange(crop, device=dev))[:, None, None, None, :]  # [B,1,1,1,c]
     out = dict(batch)
     for key in ("rgb", "depth"):
-        x = batch[key]
-        out[key] = x.gather(3, rows.expand(*x.shape[:3], crop, w)).gather(4, cols.expand(*x.shape[:3], crop, crop))
+        x = batch[key]  # every frame and channel of a sample shares its window
+        out[key] = crop_windows(x.flatten(1, 2), top, left, crop, crop).view(*x.shape[:3], crop, crop)
     intr = batch["intrinsics"].float().clone()
-    intr[:, 2] -= left.to(intr.dtype)
-    intr[:, 3] -= top.to(intr.dtype)
+    intr[:, 2] -= left.to(intr)
+    intr[:, 3] -= top.to(intr)
     out["intrinsics"] = intr
     return out
 
