@@ -57,6 +57,23 @@ def test_hashes_ignore_how_jobs_run_and_suites_share_jobs():
     assert plane.name.startswith("pm_dp_plane-")
 
 
+def test_crossfit_trains_stage_2_on_the_other_half_of_the_seeds():
+    cells = build_suite("crossfit", "cpu")[0].cells
+    runs = {c.fields["method"]: c.job.deps[0] for c in cells}
+    dp, paper, lifted = runs["dp"], runs["cal_dp"], runs["cal_dp_lifted_copy"]
+    first, second = dp.deps[0].config, paper.deps[0].config
+    assert (first["episodes"], first["seed"]) == (150, 0) and (second["episodes"], second["seed"]) == (150, 150)
+    # both twins start from the evaluated DP (the same job), and train longer than table2's stage 2
+    assert paper.deps[1].hash == lifted.deps[1].hash == dp.hash
+    assert paper.config["overrides"][-2:] == ("max_steps=4000", "stage2_epochs=80")
+    assert "policy.cal_lift_encoder=copy" in lifted.config["overrides"]
+    with pytest.raises(AnyviewError, match="suite crossfit has rows"):
+        build_suite("crossfit", "cpu", methods=["pm_dp"])
+    # the one-stage lifted twin has no stage-1 job: it trains DP and twin together on one store
+    scratch = Builder(SCALES["cpu"]).method_run("cal_dp_lifted_scratch", "pick_cube")
+    assert [d.kind for d in scratch.deps] == ["generate"] and "policy.cal_mode=from_scratch" in scratch.config["overrides"]
+
+
 def test_refusals(tiny, tmp_path):
     for kw, msg in (
         ({"suite": "nope"}, "unknown suite"), ({"scale": "huge"}, "unknown scale"),

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from anyview.data.generate import generate
 from anyview.train import TrainConfig, TrainingError, load_checkpoint, load_policy, train
@@ -120,6 +121,9 @@ def test_init_from_a_trained_dp(store, tmp_path):
     dp = train("dp", store, tmp_path / "dp", tiny(), progress=False)
     r = train("cal_dp", store, tmp_path / "cal2", tiny(), init=tmp_path / "dp", progress=False)
     assert not (tmp_path / "cal2/stage1").exists() and load_checkpoint(r["checkpoint"])["step"] > 0
+    # the same store for both stages: stage 1 saw every scene seed stage 2 trains on
+    n = len(load_checkpoint(r["checkpoint"])["data"]["seeds"])
+    assert yaml.safe_load((tmp_path / "cal2/config.yaml").read_text())["init_shared_seeds"] == n > 0
     with pytest.raises(TrainingError, match="needs a trained fp"):
         train("cal_fp", store, tmp_path / "calfp", tiny(), init=dp["checkpoint"], progress=False)
 

@@ -629,6 +629,9 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     cfg = _with_point_map_box(cfg, policy_name, ds.task)
     meta = {"dataset": str(dataset), "task": ds.task, "train_episodes": train_eps, "val_episodes": val_eps}
     data_meta = _data_meta(dataset)
+    if init_ck is not None and "seeds" in init_ck.get("data", {}):
+        # A stage 2 on other episodes than its stage 1's (cross-fitting) says how disjoint they are.
+        meta["init_shared_seeds"] = len(set(init_ck["data"]["seeds"]) & set(data_meta["seeds"]))
     if main:
         out.mkdir(parents=True, exist_ok=True)
         normalizer.save(out / "stats.json")

@@ -30,6 +30,7 @@ LABEL = {"bct": "BC-T", "act": "ACT", "dp": "DP", "fp": "FP", "dp3": "DP3", "cal
          "stn_dp": "STN + DP", "stn_bct": "STN + BC-T", "pm_dp": "PM-DP (ours)",
          "pm_dp_plane": "PM-DP, no depth (ours)", "cal_dp_lifted": "Cal. DP, lifted twin (ours)",
          "cal_dp_lifted_copy": "Cal. DP, lifted twin, own encoder (ours)",
+         "cal_dp_lifted_scratch": "Cal. DP, lifted twin, one stage (ours)",
          "calib_est": "calibration estimator"}  # fmt: skip
 METHODS = tuple(LABEL)
 # Methods that are a policy with settings of its own: (policy, its overrides). pm_dp_plane reads
@@ -37,10 +38,14 @@ METHODS = tuple(LABEL)
 # cal_dp_lifted is Cal. DP whose twin is told the calibration applied to the frozen DP's
 # keypoints (policy.cal_input=lifted), on table2's DP as its stage 1; cal_dp_lifted_copy lifts
 # the keypoints of a trainable copy of DP's encoder instead (policy.cal_lift_encoder=copy).
+# cal_dp_lifted_scratch is that policy trained in one stage, DP and twin together
+# (policy.cal_mode=from_scratch): on the DP's own store its stage 2 has nothing left to correct,
+# since the frozen DP already fits those windows (docs/results/table2_cpu/probes).
 LIFTED = "policy.cal_input=lifted"
 VARIANTS = {"pm_dp_plane": ("pm_dp", ("policy.extra.pm_depth=plane",)),
             "cal_dp_lifted": ("cal_dp", (LIFTED,)),
-            "cal_dp_lifted_copy": ("cal_dp", (LIFTED, "policy.cal_lift_encoder=copy"))}  # fmt: skip
+            "cal_dp_lifted_copy": ("cal_dp", (LIFTED, "policy.cal_lift_encoder=copy")),
+            "cal_dp_lifted_scratch": ("cal_dp", (LIFTED, "policy.cal_lift_encoder=copy", "policy.cal_mode=from_scratch"))}  # fmt: skip
 CAL_BASE = {"cal_dp": "dp", "cal_fp": "fp", "cal_dp_lifted": "dp", "cal_dp_lifted_copy": "dp"}
 
 
@@ -90,6 +95,7 @@ SCALES = {
             "cal_dp": ("max_steps=2000", BASE_AUX),
             "cal_dp_lifted": ("max_steps=2000", BASE_AUX),
             "cal_dp_lifted_copy": ("max_steps=2000", BASE_AUX),
+            "cal_dp_lifted_scratch": (BASE_AUX,),  # one stage: the 6,400 steps of every training
             "cal_fp": ("max_steps=2000", BASE_AUX),
             "act": ("max_steps=1600",),
             "dp3": ("max_steps=1600",),
@@ -201,15 +207,17 @@ class Builder:
                "view_space": view_space, "canonical": canonical}  # fmt: skip
         return make_job("generate", task, cfg, run_args=("--workers", str(self.workers)))
 
-    def train(self, method: str, data: Job, overrides: tuple[str, ...] = (), stage2: tuple[str, ...] = ()) -> Job:
+    def train(self, method: str, data: Job, overrides: tuple[str, ...] = (), stage2: tuple[str, ...] = (),
+              stage1_data: Job | None = None) -> Job:  # fmt: skip
         """``overrides`` apply to every stage; ``stage2`` only to a calibration policy's stage 2
-        (its stage 1 is then the plain DP / FP run with ``overrides``, shared with that method)."""
+        (its stage 1 is then the plain DP / FP run with ``overrides``, shared with that method),
+        trained on ``stage1_data`` if given, else on ``data``."""
         s = self.scale
         common = (*s.train_overrides, *overrides)
         init: tuple[Job, ...] = ()
-        if method in CAL_BASE and "policy.cal_mode=from_scratch" not in stage2:
-            init = (self.train(CAL_BASE[method], data, overrides),)
         policy, own = VARIANTS.get(method, (method, ()))
+        if method in CAL_BASE and "policy.cal_mode=from_scratch" not in (*own, *stage2):
+            init = (self.train(CAL_BASE[method], stage1_data or data, overrides),)
         ov = (*common, *own, *s.method_overrides.get(method, ()), *stage2)
         cfg = {"policy": policy, "preset": s.preset, "overrides": list(ov)}
         run_args = (f"threads={self.threads}",) if self.threads else ()
@@ -400,6 +408,36 @@ def calib_free(b: Builder, tasks, methods) -> list[Table]:
     ]
 
 
+# Cross-fitting: on its own store the frozen stage-1 DP already fits the training windows (its
+# stage-2 loss moved 1.5% on pick_cube), so the twin has nothing to correct and learns nothing of
+# the calibration. Trained on the other half of the seeds, stage 2 sees DP's errors on viewpoints
+# DP never saw. Stage 2 gets twice the 1,920 steps it gets in table2: at 3,840 the lifted twin beat
+# its 1,920-step self by +12 points on pick_cube (docs/results/table2_cpu/probes).
+CROSSFIT_METHODS = ("dp", "cal_dp", "cal_dp_lifted_copy")
+CROSSFIT_STAGE2 = ("max_steps=4000", "stage2_epochs=80")
+
+
+def crossfit(b: Builder, tasks, methods) -> list[Table]:
+    """DP trained on the first half of the store's seeds, and calibration twins on that DP trained
+    on the second half. The halves are disjoint when the expert fails on none of the first half's
+    seeds; each stage-2 run records how many scene seeds its stage 1 shared (``init_shared_seeds``)."""
+    s = b.scale
+    bad = [m for m in methods if m not in CROSSFIT_METHODS]
+    if bad:
+        raise BadConfigError(f"suite crossfit has rows {', '.join(CROSSFIT_METHODS)}; --methods {', '.join(bad)} is none of them")
+    half = s.train_episodes // 2
+    cells = []
+    for t in tasks:
+        first = b.dataset(t, episodes=half)
+        second = b.dataset(t, episodes=half, seed=s.data_seed + half)
+        for m in methods:
+            run = b.train(m, first) if m not in CAL_BASE else b.train(m, second, stage2=CROSSFIT_STAGE2, stage1_data=first)
+            cells.append(Cell(LABEL[m], t, b.eval(run), {"task": t, "method": m, "crossfit": m in CAL_BASE}))
+    title = (f"Cross-fitted Cal. DP: stage 1 on seeds {s.data_seed}-{s.data_seed + half - 1}, stage 2 on the next {half}; "
+             f"DP is that stage 1")  # fmt: skip
+    return [Table(title, [LABEL[m] for m in methods], list(tasks), cells)]
+
+
 @dataclass(frozen=True)
 class Suite:
     build: Callable[..., list[Table]]
@@ -417,6 +455,7 @@ SUITES = {
     "calib_noise": Suite(calib_noise, _NOISE_TASKS, None, "calibration noise in stage-2 training and at test (Tables 9-11)"),
     "sampler": Suite(sampler, ("pick_cube",), None, "DDPM, DDIM and Euler sampling for DP / Cal. DP / FP / Cal. FP"),
     "multi_view": Suite(multi_view, PAPER_TASKS, ("bct", "dp", "dp3", "cal_dp"), "multi-view stable-object (Table 12)"),
+    "crossfit": Suite(crossfit, ("pick_cube",), CROSSFIT_METHODS, "Cal. DP's stage 2 on the other half of the seeds than its stage-1 DP"),
     "calib_free": Suite(calib_free, ("pick_cube",), None, "Cal. DP with an estimated calibration, noise and a noise curriculum (issue 10)"),
 }  # fmt: skip
 
