@@ -548,14 +548,13 @@ def _with_point_map_box(cfg: TrainConfig, policy_name: str, task: str | None) ->
     lifted = policy_name in ("cal_dp", "cal_fp") and cfg.policy.cal_input == "lifted"
     if policy_name != "pm_dp" and not lifted:
         return cfg
+    from anyview.policies.pm_dp.configuration import with_box
+
     p = cfg.policy
     extra = dict(p.extra or {})
     if extra.get("pm_box_lo") is None or extra.get("pm_box_hi") is None:
         ws = _task_workspace(task, policy_name, "policy.extra.pm_box_lo", "policy.extra.pm_box_hi")
-        for key, v in (("pm_box_lo", ws.lo), ("pm_box_hi", ws.hi)):
-            if extra.get(key) is None:
-                extra[key] = [float(x) for x in v]
-        cfg = replace(cfg, policy=replace(p, extra=extra))
+        cfg = replace(cfg, policy=replace(p, extra=with_box(extra, ws.lo, ws.hi)))
     return cfg
 
 

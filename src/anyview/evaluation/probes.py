@@ -248,16 +248,16 @@ def lifted_probe(policy, ds, feats: np.ndarray, keep: np.ndarray, target: np.nda
     keypoints of the newest first frame lifted onto the table plane (the store's task
     workspace box scales them; policy.extra's box when set)."""
     from anyview.policies.cal_dp.modeling import crop_frames, lift_box, lifted_keypoints
+    from anyview.policies.pm_dp.configuration import with_box
     from anyview.sim.tasks import TASKS
 
     pc = policy.config
     extra = dict(pc.extra or {})
-    if extra.get("pm_box_lo") is None:
+    if extra.get("pm_box_lo") is None or extra.get("pm_box_hi") is None:
         task = getattr(ds, "task", None)
         if task not in TASKS:
             return {}
-        ws = TASKS[task].workspace
-        extra.update(pm_box_lo=[float(v) for v in ws.lo], pm_box_hi=[float(v) for v in ws.hi])
+        extra = with_box(extra, TASKS[task].workspace.lo, TASKS[task].workspace.hi)
     lo, hi, plane_z, clip = lift_box(replace(pc, extra=extra))
     b = _batch(ds, [int(s) for s in ds.ep_start])
     if pc.crop:

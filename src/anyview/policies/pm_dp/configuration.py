@@ -80,6 +80,16 @@ def workspace_box(extra: dict, who: str) -> tuple[tuple[float, float, float], tu
     return lo, hi
 
 
+def with_box(extra: dict | None, lo, hi) -> dict:
+    """``extra`` with ``pm_box_lo`` / ``pm_box_hi`` set to ``lo`` / ``hi`` (a task's workspace)
+    where they are unset; explicit values stay."""
+    out = dict(extra or {})
+    for key, v in (("pm_box_lo", lo), ("pm_box_hi", hi)):
+        if out.get(key) is None:
+            out[key] = [float(x) for x in v]
+    return out
+
+
 @dataclass(frozen=True)
 class PointMapSettings:
     keypoints: str
