@@ -187,6 +187,13 @@ def test_train_both_stages_and_evaluate_one_episode(tmp_path) -> None:
     r = lifted_probe(dp, ds, feats[keep], keep, ds.action[grasp_steps(ds)[keep], :3])
     assert set(r) == {"features_calib_probe_mean_mm", "lifted_probe_mean_mm", "lifted_probe_median_mm"}
     assert all(np.isfinite(v) and v > 0 for v in r.values())
+    # With its own encoder the twin is probed on the keypoints it is told; fresh from stage 1 the
+    # copy is the DP's backbone, so both probes read the same keypoints.
+    twin_cfg = replace(load_policy(tmp_path / "cal").config, cal_lift_encoder="copy")
+    twin = make_policy(twin_cfg, dp.normalizer).eval()
+    twin.load_stage1(dp.state_dict())
+    t = lifted_probe(twin, ds, feats[keep], keep, ds.action[grasp_steps(ds)[keep], :3])
+    assert t["twin_lifted_probe_mean_mm"] == pytest.approx(r["lifted_probe_mean_mm"], rel=1e-5)
 
 
 def test_stage2_on_another_store_keeps_stage1s_normaliser(tmp_path) -> None:

@@ -268,6 +268,12 @@ def lifted_probe(policy, ds, feats: np.ndarray, keep: np.ndarray, target: np.nda
     calib = b["calib"].numpy()
     with_calib = linear_probe(np.hstack([feats, calib[keep]]), target)
     on_table = linear_probe(newest[keep], target)
-    return {"features_calib_probe_mean_mm": with_calib["linear_probe_mean_mm"],
-            "lifted_probe_mean_mm": on_table["linear_probe_mean_mm"],
-            "lifted_probe_median_mm": on_table["linear_probe_median_mm"]}  # fmt: skip
+    out = {"features_calib_probe_mean_mm": with_calib["linear_probe_mean_mm"],
+           "lifted_probe_mean_mm": on_table["linear_probe_mean_mm"],
+           "lifted_probe_median_mm": on_table["linear_probe_median_mm"]}  # fmt: skip
+    own = getattr(policy, "cal_backbone", None)
+    if own is not None:  # cal_lift_encoder=copy: the keypoints the twin is actually told
+        twin = lifted_keypoints(enc, b, b["calib"], torch.tensor(lo), torch.tensor(hi), plane_z, clip, own)
+        probe = linear_probe(twin.view(len(twin), enc.n_images, -1)[:, -1].numpy()[keep], target)
+        out.update(twin_lifted_probe_mean_mm=probe["linear_probe_mean_mm"], twin_lifted_probe_median_mm=probe["linear_probe_median_mm"])
+    return out
