@@ -72,6 +72,11 @@ def test_crossfit_trains_stage_2_on_the_other_half_of_the_seeds():
     # the one-stage lifted twin has no stage-1 job: it trains DP and twin together on one store
     scratch = Builder(SCALES["cpu"]).method_run("cal_dp_lifted_scratch", "pick_cube")
     assert [d.kind for d in scratch.deps] == ["generate"] and "policy.cal_mode=from_scratch" in scratch.config["overrides"]
+    # its long variant is the same training with the later max_steps winning (1.5x the steps)
+    long = Builder(SCALES["cpu"]).method_run("cal_dp_lifted_scratch_long", "pick_cube")
+    steps = [o for o in long.config["overrides"] if o.startswith("max_steps=")]
+    assert steps[-1] == "max_steps=9600" and long.deps[0].hash == scratch.deps[0].hash
+    assert set(scratch.config["overrides"]) - {"max_steps=6400"} < set(long.config["overrides"])
 
 
 def test_refusals(tiny, tmp_path):

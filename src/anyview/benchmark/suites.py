@@ -31,6 +31,7 @@ LABEL = {"bct": "BC-T", "act": "ACT", "dp": "DP", "fp": "FP", "dp3": "DP3", "cal
          "pm_dp_plane": "PM-DP, no depth (ours)", "cal_dp_lifted": "Cal. DP, lifted twin (ours)",
          "cal_dp_lifted_copy": "Cal. DP, lifted twin, own encoder (ours)",
          "cal_dp_lifted_scratch": "Cal. DP, lifted twin, one stage (ours)",
+         "cal_dp_lifted_scratch_long": "Cal. DP, lifted twin, one stage, 9,600 steps (ours)",
          "calib_est": "calibration estimator"}  # fmt: skip
 METHODS = tuple(LABEL)
 # Methods that are a policy with settings of its own: (policy, its overrides). pm_dp_plane reads
@@ -41,11 +42,14 @@ METHODS = tuple(LABEL)
 # cal_dp_lifted_scratch is that policy trained in one stage, DP and twin together
 # (policy.cal_mode=from_scratch): on the DP's own store its stage 2 has nothing left to correct,
 # since the frozen DP already fits those windows (docs/results/table2_cpu/probes).
+# cal_dp_lifted_scratch_long is the same trained 1.5x as long: the cross-fitted twin gained with
+# every doubling of its steps (18 -> 30 -> 38% on pick_cube), so length is the first lever to try.
 LIFTED = "policy.cal_input=lifted"
 VARIANTS = {"pm_dp_plane": ("pm_dp", ("policy.extra.pm_depth=plane",)),
             "cal_dp_lifted": ("cal_dp", (LIFTED,)),
             "cal_dp_lifted_copy": ("cal_dp", (LIFTED, "policy.cal_lift_encoder=copy")),
-            "cal_dp_lifted_scratch": ("cal_dp", (LIFTED, "policy.cal_lift_encoder=copy", "policy.cal_mode=from_scratch"))}  # fmt: skip
+            "cal_dp_lifted_scratch": ("cal_dp", (LIFTED, "policy.cal_lift_encoder=copy", "policy.cal_mode=from_scratch")),
+            "cal_dp_lifted_scratch_long": ("cal_dp", (LIFTED, "policy.cal_lift_encoder=copy", "policy.cal_mode=from_scratch"))}  # fmt: skip
 CAL_BASE = {"cal_dp": "dp", "cal_fp": "fp", "cal_dp_lifted": "dp", "cal_dp_lifted_copy": "dp"}
 
 
@@ -96,6 +100,7 @@ SCALES = {
             "cal_dp_lifted": ("max_steps=2000", BASE_AUX),
             "cal_dp_lifted_copy": ("max_steps=2000", BASE_AUX),
             "cal_dp_lifted_scratch": (BASE_AUX,),  # one stage: the 6,400 steps of every training
+            "cal_dp_lifted_scratch_long": ("epochs=100", "max_steps=9600", BASE_AUX),  # 90 epochs would cap pick_cube at 8,640
             "cal_fp": ("max_steps=2000", BASE_AUX),
             "act": ("max_steps=1600",),
             "dp3": ("max_steps=1600",),
