@@ -96,6 +96,31 @@ def test_grasp_steps_find_the_first_closing_action():
     assert grasp_steps(ds).tolist() == [6, -1]
 
 
+def test_probes_on_a_task_without_a_grasp_probe_the_first_object(tmp_path):
+    """push_stick's expert never closes the fingers: the linear probe falls back to the first
+    task object's starting position instead of refusing for want of grasp episodes."""
+    from anyview.data.generate import generate
+    from anyview.data.store import open_store
+    from anyview.evaluation.probes import probe
+    from anyview.train import TrainConfig, train
+
+    store = tmp_path / "s.zarr"
+    generate("push_stick", 12, store, image_size=32, workers=1, progress=False)
+    policy = {"image_size": 32, "encoder_dim": 16, "state_embed_dim": 16, "down_dims": [16, 32, 64],
+              "diffusion_step_embed_dim": 16, "n_groups": 4, "num_inference_steps": 2, "n_obs": 2,
+              "n_obs_images": 1, "horizon": 8}  # fmt: skip
+    cfg = {"batch_size": 8, "epochs": 1, "warmup_steps": 1, "log_every": 1, "max_steps": 2, "val_fraction": 0.2}
+    old = torch.get_num_threads()
+    train("dp", store, tmp_path / "dp", TrainConfig.from_dict({**cfg, "policy": policy}), progress=False)
+    torch.set_num_threads(old)
+    r = probe(tmp_path / "dp")
+    assert r["grasp_windows"] == 0 and r["linear_probe_target"] == "first object"
+    assert np.isfinite(r["linear_probe_mean_mm"]) and r["linear_probe_mean_mm"] > 0
+    # the target is metres in the base frame: its spread is the objects' placement spread (cm, not m)
+    objs = np.asarray(open_store(store)["data/object_state"][:])[:, :3]
+    assert 1 < r["predict_mean_mm"] < 1000 * np.ptp(objs, axis=0).max()
+
+
 def test_swap_probe_sees_a_policy_that_reads_its_images():
     """A toy policy whose chunk is the mean image brightness: swapping images changes its error,
     freezing the history does not (it has no state input)."""

@@ -16,6 +16,8 @@ store they are also unseen viewpoints), with fixed sampling noise:
 - **linear**: ridge regression from the frozen image features of each episode's first frame to
   the grasp position (the cube's), 5-fold over episodes; its error against the spread of the
   target (a probe that cannot beat predicting the mean means the features do not localise).
+  On a task without a grasp (fewer than 10 episodes close the fingers) the target is the first
+  task object's starting position instead (``linear_probe_target`` says which).
 - **keypoints**: how far the spatial-softmax keypoints move across episodes' first frames.
 - **lifted** (small-CNN encoders): the same ridge regression from the first frames' features
   *and their calibration* (what the paper's twin is given), and from the keypoints lifted
@@ -211,6 +213,7 @@ def probe(checkpoint: str | Path, seed: int = 0, dataset: str | Path | None = No
     """Every probe on the validation episodes of ``checkpoint``'s run (the linear probe on all
     episodes of the store, 5-fold, since it trains its own regressor)."""
     from anyview.data.dataset import FreeViewDataset
+    from anyview.data.store import has_object_state, open_store
     from anyview.train import load_policy
 
     meta = run_meta(checkpoint)
@@ -235,6 +238,15 @@ def probe(checkpoint: str | Path, seed: int = 0, dataset: str | Path | None = No
         keep = gi >= 0
         feats, kps = first_frame_features(policy, full)
         target = full.action[gi[keep], :3]
+        out["linear_probe_target"] = "grasp"
+        if keep.sum() < 10 and has_object_state(open_store(store)):
+            # A task without a grasp (push_stick: the fingers never close): probe the first task
+            # object's starting position in the base frame instead, what the image must show.
+            objs = FreeViewDataset(store, n_obs=pc.n_obs, horizon=pc.horizon, normalizer=policy.normalizer,
+                                   object_target=True, **kw)  # fmt: skip
+            keep = np.ones(len(objs.ep_start), bool)
+            target = objs.object_base[objs.ep_start, :3] / 10.0  # decimetres -> metres
+            out["linear_probe_target"] = "first object"
         out.update(linear_probe(feats[keep], target))
         if kps is not None:
             out["keypoint_std"] = float(kps.std(0).mean())  # in the [-1, 1] image frame
