@@ -103,6 +103,13 @@ def test_resume_with_other_arguments_is_refused(store):
         generate("lift_cube", 4, store, image_size=32, workers=1, resume=True, progress=False)
 
 
+def test_resume_without_a_store_says_how_to_start_one(tmp_path):
+    path = tmp_path / "none.zarr"
+    with pytest.raises(StoreError, match="nothing to resume.*without --resume"):
+        generate("lift_cube", 2, path, image_size=32, workers=1, resume=True, progress=False)
+    assert not path.exists()  # the refusal writes nothing
+
+
 def copy_store(src, dst):
     import shutil
 

@@ -162,3 +162,7 @@ python benchmarks/probes.py outputs/table2_cpu/runs/cal_dp_lifted_scratch-pick_c
 python benchmarks/probes.py outputs/table2_cpu/runs/cal_dp_lifted_scratch-push_stick-23b6eb5c1d --threads 1 --out outputs/scratch_evals/probes_push_stick.json
 python benchmarks/probes.py outputs/table2_cpu/runs/cal_dp_lifted_scratch_long-pick_cube-4c398a02d4 --threads 1 --out outputs/scratch_evals/probes_pick_cube_long.json
 anyview train --policy cal_dp --dataset outputs/table2_cpu/datasets/pick_cube-bfe766311e.zarr --out outputs/scratch_evals/timing_alone --preset cpu max_steps=6400 policy.cal_input=lifted policy.cal_lift_encoder=copy policy.cal_mode=from_scratch epochs=100 max_steps=400 policy.aux_object_frame=base threads=2
+# 2026-12-21, by hand: the 9,600-step one-stage lifted Cal. DP trained again, alone on the 2 cores (published under probes/long_alone)
+anyview generate --task pick_cube --episodes 300 --seed 0 --image-size 64 --view-space default --out outputs/table2_cpu/datasets/pick_cube-bfe766311e.zarr --workers 2
+/usr/bin/time -v anyview train --policy cal_dp --dataset outputs/table2_cpu/datasets/pick_cube-bfe766311e.zarr --out outputs/scratch_evals/long_alone --preset cpu max_steps=6400 policy.cal_input=lifted policy.cal_lift_encoder=copy policy.cal_mode=from_scratch epochs=100 max_steps=9600 policy.aux_object_frame=base threads=2
+anyview eval --checkpoint outputs/scratch_evals/long_alone --task pick_cube --episodes 50 --seed 100000 --protocol free-view --calib-noise 0.0 --out outputs/scratch_evals/long_alone/eval --workers 2 --videos 2

@@ -304,7 +304,7 @@ class StoreWriter:
         must be resumed with the same ``object_state_dim``."""
         path = Path(path)
         if not path.exists():
-            raise StoreError(f"{path}: nothing to resume")
+            raise StoreError(f"{path}: nothing to resume (no store there yet); run without --resume to start one")
         root = zarr.open_group(str(path), mode="r+")
         old = dict(root.attrs)
         if old.get("schema_version") != SCHEMA_VERSION:
