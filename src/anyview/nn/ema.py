@@ -49,21 +49,47 @@ class EMA:
     def update(self, model: nn.Module) -> None:
         """Fold the model's current weights into the average; call once per optimiser step."""
         self.decay = self.get_decay(self.optimization_step)
-        avg_params = dict(self.averaged_model.named_parameters())
-        for name, param in model.named_parameters():
-            avg = avg_params[name]
-            # Frozen parameters (e.g. Cal. DP's shared encoder in stage 2) are copied, not averaged,
-            # so that the average never mixes in stale values of something that is not training.
-            if not param.requires_grad:
-                avg.copy_(param)
-            else:
-                avg.lerp_(param.detach().to(avg.dtype), 1.0 - self.decay)
+        averaged, cast, frozen, copied = self._pairs(model)
+        # One foreach call instead of a Python loop over hundreds of tensors: the same lerp per
+        # element, bit for bit.
+        if averaged[0]:
+            torch._foreach_lerp_(averaged[0], averaged[1], 1.0 - self.decay)
+        for avg, p in cast:  # a model cast to another dtype than its average's
+            avg.lerp_(p.detach().to(avg.dtype), 1.0 - self.decay)
+        # Frozen parameters (e.g. Cal. DP's shared encoder in stage 2) are copied, not averaged,
+        # so that the average never mixes in stale values of something that is not training.
         # Buffers (GroupNorm has none; anything else, e.g. step counters or norm stats) are
         # not weights to average: take the latest as they are.
-        avg_buffers = dict(self.averaged_model.named_buffers())
-        for name, buf in model.named_buffers():
-            avg_buffers[name].copy_(buf)
+        for avg, src in frozen + copied:
+            avg.copy_(src)
         self.optimization_step += 1
+
+    def _pairs(self, model: nn.Module) -> tuple[tuple[list, list], list, list, list]:
+        """([averaged], [their sources]), [(avg, param of another dtype)], [(frozen avg, param)],
+        [(avg buffer, buffer)] for ``model``; rebuilt whenever its parameters, buffers, their
+        dtypes or requires_grad flags change."""
+        params = list(model.named_parameters())
+        buffers = list(model.named_buffers())
+        key = (id(model), tuple((id(p), p.requires_grad, p.dtype) for _, p in params), tuple(id(b) for _, b in buffers))
+        cached = getattr(self, "_pair_cache", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        avg_params = dict(self.averaged_model.named_parameters())
+        avg_buffers = dict(self.averaged_model.named_buffers())
+        averaged: tuple[list, list] = ([], [])
+        cast, frozen = [], []
+        for name, p in params:
+            avg = avg_params[name]
+            if not p.requires_grad:
+                frozen.append((avg, p))
+            elif p.dtype != avg.dtype:
+                cast.append((avg, p))
+            else:
+                averaged[0].append(avg)
+                averaged[1].append(p)  # the Parameter itself, so a later .to() is seen
+        copied = [(avg_buffers[name], b) for name, b in buffers]
+        self._pair_cache = (key, (averaged, cast, frozen, copied))
+        return self._pair_cache[1]
 
     @torch.no_grad()
     def copy_to(self, model: nn.Module) -> None:

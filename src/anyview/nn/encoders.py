@@ -72,6 +72,16 @@ class CropAugment(nn.Module):
 def crop_windows(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, height: int, width: int) -> torch.Tensor:
     """``x`` [N,C,H,W] cropped to one ``height`` x ``width`` window per image, its corner at
     (``top[i]``, ``left[i]``) [N]."""
+    if x.device.type == "cpu" and x.shape[0] > 0:
+        # On CPU, stacking N basic slices is ~4x faster than one advanced-indexing gather (the
+        # same values: both only copy). On a GPU the gather stays: one kernel, no host sync.
+        corners = zip(top.tolist(), left.tolist())
+        return torch.stack([x[i, :, t : t + height, c : c + width] for i, (t, c) in enumerate(corners)])
+    return gather_windows(x, top, left, height, width)
+
+
+def gather_windows(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """:func:`crop_windows` as one advanced-indexing gather (any device)."""
     dev = x.device
     rows = (top.to(dev)[:, None] + torch.arange(height, device=dev))[:, :, None]  # [N,h,1]
     cols = (left.to(dev)[:, None] + torch.arange(width, device=dev))[:, None, :]  # [N,1,w]
