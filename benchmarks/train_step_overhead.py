@@ -21,7 +21,7 @@ import json
 import os
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -72,17 +72,13 @@ def build(policy: str, preset: str, sets: list[str]):
     from anyview.data.dataset import Normalizer
     from anyview.policies import make_policy
     from anyview.policies.base import PolicyConfig
-    from anyview.policies.pm_dp.configuration import with_box
-    from anyview.sim.tasks import TASKS
-    from anyview.train import TrainConfig, load_preset
+    from anyview.train import TrainConfig, _with_point_map_box, load_preset
 
     p = load_preset(preset)
     for item in sets:
         key, _, value = item.partition("=")
         p.setdefault("policy", {})[key] = yaml.safe_load(value)
-    ws = TASKS["pick_cube"].workspace
-    p["policy"]["extra"] = with_box(dict(p["policy"].get("extra") or {}), ws.lo, ws.hi)
-    cfg = TrainConfig.from_dict(p)
+    cfg = _with_point_map_box(TrainConfig.from_dict(p), policy, "pick_cube")  # as `anyview train` fills it
     norm = Normalizer.fit({"state": np.random.rand(100, 9) * 2 - 1, "action": np.random.rand(100, 9) * 2 - 1})
     pol = make_policy(PolicyConfig.from_dict({**cfg.policy.to_dict(), "policy": policy}), norm)
     return cfg, pol
@@ -113,7 +109,7 @@ def main(argv=None):
     params = [p for p in pol.parameters() if p.requires_grad]
     setups = {
         "baseline": (torch.optim.AdamW(params, lr=1e-4), LoopEMA(EMA(pol)), gather_crops),
-        "current": (torch.optim.AdamW(params, lr=1e-4), EMA(pol), None),
+        "current": (torch.optim.AdamW(params, lr=1e-4), EMA(pol), nullcontext),
     }
     parts = {name: {"step": [], "optimizer": [], "ema": []} for name in setups}
 
@@ -131,7 +127,7 @@ def main(argv=None):
 
     for r in range(args.rounds + 1):  # round 0 warms both up and is not counted
         for name, (opt, ema, ctx) in setups.items():
-            with ctx() if ctx else _nothing():
+            with ctx():
                 for _ in range(args.steps):
                     s, o, e = one_step(opt, ema)
                     if r:
@@ -177,11 +173,6 @@ def main(argv=None):
     for k, v in res["ratio_baseline_over_current"].items():
         print(f"{k:14s} baseline {ms['baseline'][k]:8.2f} ms  current {ms['current'][k]:8.2f} ms  x{v:.2f}")
     print(f"wrote {out}")
-
-
-@contextmanager
-def _nothing():
-    yield
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ class EMA:
         self.max_decay = float(max_decay)
         self.optimization_step = 0
         self.decay = 0.0
+        self._pair_cache: tuple | None = None  # see _pairs
 
     def get_decay(self, optimization_step: int) -> float:
         # diffusion_policy counts from update_after_step + 1, so the first updates copy outright.
@@ -49,46 +50,46 @@ class EMA:
     def update(self, model: nn.Module) -> None:
         """Fold the model's current weights into the average; call once per optimiser step."""
         self.decay = self.get_decay(self.optimization_step)
-        averaged, cast, frozen, copied = self._pairs(model)
+        averaged, sources, cast, copied = self._pairs(model)
         # One foreach call instead of a Python loop over hundreds of tensors: the same lerp per
         # element, bit for bit.
-        if averaged[0]:
-            torch._foreach_lerp_(averaged[0], averaged[1], 1.0 - self.decay)
+        if averaged:
+            torch._foreach_lerp_(averaged, sources, 1.0 - self.decay)
         for avg, p in cast:  # a model cast to another dtype than its average's
             avg.lerp_(p.detach().to(avg.dtype), 1.0 - self.decay)
-        # Frozen parameters (e.g. Cal. DP's shared encoder in stage 2) are copied, not averaged,
-        # so that the average never mixes in stale values of something that is not training.
-        # Buffers (GroupNorm has none; anything else, e.g. step counters or norm stats) are
-        # not weights to average: take the latest as they are.
-        for avg, src in frozen + copied:
+        for avg, src in copied:
             avg.copy_(src)
         self.optimization_step += 1
 
-    def _pairs(self, model: nn.Module) -> tuple[tuple[list, list], list, list, list]:
-        """([averaged], [their sources]), [(avg, param of another dtype)], [(frozen avg, param)],
-        [(avg buffer, buffer)] for ``model``; rebuilt whenever its parameters, buffers, their
-        dtypes or requires_grad flags change."""
+    def _pairs(self, model: nn.Module) -> tuple[list, list, list, list]:
+        """For ``model``: the averaged parameters and their sources (same dtype), the (average,
+        parameter) pairs of another dtype, and the (average, source) pairs that are copied as
+        they are; rebuilt whenever its parameters, buffers, their dtypes or requires_grad flags
+        change."""
         params = list(model.named_parameters())
         buffers = list(model.named_buffers())
         key = (id(model), tuple((id(p), p.requires_grad, p.dtype) for _, p in params), tuple(id(b) for _, b in buffers))
-        cached = getattr(self, "_pair_cache", None)
-        if cached is not None and cached[0] == key:
-            return cached[1]
+        if self._pair_cache is not None and self._pair_cache[0] == key:
+            return self._pair_cache[1]
         avg_params = dict(self.averaged_model.named_parameters())
         avg_buffers = dict(self.averaged_model.named_buffers())
-        averaged: tuple[list, list] = ([], [])
-        cast, frozen = [], []
+        averaged, sources, cast, copied = [], [], [], []
         for name, p in params:
             avg = avg_params[name]
             if not p.requires_grad:
-                frozen.append((avg, p))
+                # Frozen parameters (e.g. Cal. DP's shared encoder in stage 2) are copied, not
+                # averaged, so that the average never mixes in stale values of something that is
+                # not training.
+                copied.append((avg, p))
             elif p.dtype != avg.dtype:
                 cast.append((avg, p))
             else:
-                averaged[0].append(avg)
-                averaged[1].append(p)  # the Parameter itself, so a later .to() is seen
-        copied = [(avg_buffers[name], b) for name, b in buffers]
-        self._pair_cache = (key, (averaged, cast, frozen, copied))
+                averaged.append(avg)
+                sources.append(p)  # the Parameter itself, so a later .to() is seen
+        # Buffers (GroupNorm has none; anything else, e.g. step counters or norm stats) are not
+        # weights to average: take the latest as they are.
+        copied += [(avg_buffers[name], b) for name, b in buffers]
+        self._pair_cache = (key, (averaged, sources, cast, copied))
         return self._pair_cache[1]
 
     @torch.no_grad()
