@@ -192,10 +192,12 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from anyview.demo import run_demo
+    from anyview.demo import DemoConfig, run_demo
 
-    run_demo(args.out, task=args.task, episodes=args.episodes, steps=args.steps, eval_episodes=args.eval_episodes,
-             videos=args.videos, workers=args.workers)  # fmt: skip
+    cfg = DemoConfig(task=args.task, free_episodes=args.free_episodes, fixed_episodes=args.fixed_episodes, pm_steps=args.pm_steps,
+                     dp_steps=args.dp_steps, eval_episodes=args.eval_episodes, videos=args.videos, workers=args.workers,
+                     train_overrides=list(args.overrides))  # fmt: skip
+    run_demo(args.out, cfg)
     return 0
 
 
@@ -349,18 +351,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser(
         "demo",
-        help="the main job at laptop scale: generate, train DP from one camera, evaluate, report",
-        description="Generate a small expert store from the task's fixed camera, train DP with the cpu preset's recipe, "
-        "evaluate it closed-loop from that camera and from new free viewpoints, and write OUT/report.md. "
-        "Rerunning resumes what is done.",
+        help="the problem and the answer at laptop scale: DP from one camera vs pm_dp from random cameras, on the same unseen views",
+        description="Generate a free-view store and a fixed-camera store of the task, train pm_dp on the first and DP on the "
+        "second with the cpu preset, evaluate pm_dp and DP from the same new viewpoints (and DP from its own camera), and "
+        "write OUT/report.md with OUT/story.png. About 15 minutes on 2 cores. Rerunning resumes what is done.",
     )
+    from anyview.demo import DemoConfig
+
+    d = DemoConfig()
     s.add_argument("--out", default="outputs/demo", help="output folder (default: outputs/demo)")
-    s.add_argument("--task", default="pick_cube", help="task (default: pick_cube)")
-    s.add_argument("--episodes", type=int, default=200, help="expert episodes to generate (default: 200)")
-    s.add_argument("--steps", type=int, default=5000, help="training steps (default: 5000)")
-    s.add_argument("--eval-episodes", type=int, default=20, help="evaluation episodes (default: 20)")
-    s.add_argument("--videos", type=int, default=4, help="videos of the first K evaluation episodes (default: 4)")
-    s.add_argument("--workers", type=int, default=2, help="simulation processes (default: 2)")
+    s.add_argument("--task", default=d.task, help=f"task (default: {d.task})")
+    s.add_argument("--free-episodes", type=int, default=d.free_episodes, help=f"free-view expert episodes for pm_dp (default: {d.free_episodes})")
+    s.add_argument("--fixed-episodes", type=int, default=d.fixed_episodes, help=f"fixed-camera expert episodes for DP (default: {d.fixed_episodes})")
+    s.add_argument("--pm-steps", type=int, default=d.pm_steps, help=f"pm_dp training steps (default: {d.pm_steps})")
+    s.add_argument("--dp-steps", type=int, default=d.dp_steps, help=f"DP training steps (default: {d.dp_steps})")
+    s.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help=f"evaluation episodes per row (default: {d.eval_episodes})")
+    s.add_argument("--videos", type=int, default=d.videos, help=f"videos of the first K evaluation episodes per row (default: {d.videos})")
+    s.add_argument("--workers", type=int, default=d.workers, help=f"simulation processes (default: {d.workers})")
+    s.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="training overrides for both policies, after the cpu preset")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser(
@@ -480,6 +488,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-ema", action="store_true", help="serve the raw weights instead of the EMA weights")
     s.add_argument("--quiet", action="store_true", help="log warnings only (default: every session opened and closed)")
     s.set_defaults(func=_lazy("anyview.serve.server"))
+
+    s = sub.add_parser(
+        "release",
+        help="pack a trained run into a small folder to ship (EMA weights, config, provenance)",
+        description="Write OUT/policy.pt (the policy's config, normaliser, training-data description and EMA weights in "
+        "--dtype, no optimiser state), OUT/config.yaml, OUT/loss_curve.png and OUT/release.json (source checkpoint, step, "
+        "git commit). `anyview eval --checkpoint OUT` and `anyview serve --checkpoint OUT` read the folder in float32.",
+    )
+    s.add_argument("--checkpoint", required=True, help="a run folder or checkpoint (.pt) from `anyview train`")
+    s.add_argument("--out", required=True, help="the release folder, e.g. releases/pm_dp-pick_cube")
+    s.add_argument("--dtype", default="float16", help="weights' storage type: float16 (default, half the size), bfloat16 or float32")
+    s.set_defaults(func=_lazy("anyview.release"))
 
     for name, help_text in NOT_YET.items():
         s = sub.add_parser(name, help=f"{help_text} (not implemented yet)", description=f"{help_text} (not implemented yet)")

@@ -1,94 +1,207 @@
-"""`anyview demo`: the main job at laptop scale — generate, train, evaluate, report.
+"""`anyview demo`: the problem and anyview's answer, side by side, at laptop scale.
 
-The demo trains what works at this scale: DP with the cpu preset's recipe (2 observation steps,
-random crops, the sim-only auxiliary object loss) from the task's one ``fixed`` camera, the
-first image rung of the diagnostic ladder (docs/results/ladder). It evaluates that policy
-closed-loop from the same camera on unseen object placements, and then — the problem anyview
-exists for — from new free viewpoints, where a fixed-camera policy is expected to fail.
+Two policies are trained on the same task and evaluated on the same unseen cameras:
 
-Every step writes into ``--out`` and reuses what a previous run finished (the store is resumed,
-training resumes from its last checkpoint), so an interrupted demo picks up where it stopped.
-The report says what was measured, with its episode count, seeds and interval, and nothing else.
+- **the problem**: Diffusion Policy trained on expert episodes seen from the task's one
+  ``fixed`` camera (the cpu preset's recipe). It is evaluated from that camera, where it works,
+  and from new free viewpoints, where a fixed-camera policy is expected to fail;
+- **the answer**: the point-map policy pm_dp trained on free-view episodes (every episode from a
+  new random camera, with its calibration), evaluated from the same new viewpoints and object
+  placements as the fixed-camera DP (the same evaluation seeds).
+
+Every stage writes into ``--out`` and reuses what a previous run finished (stores resume,
+trainings resume from their last checkpoint, a finished evaluation is read back), so an
+interrupted demo picks up where it stopped. A line before every stage says where the demo is
+and how long the rest should take. The report says what was measured, with its episode count,
+seeds and interval, and nothing else; ``story.png`` shows the same unseen camera under both
+policies.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from anyview.data.store import committed_episodes, open_store
+EVAL_SEED = 100_000  # the evaluator's default first seed; the stores use seeds from 0
+
+
+@dataclass
+class DemoConfig:
+    """What the demo runs; the defaults fit the whole demo in ~15 minutes on 2 cores."""
+
+    task: str = "pick_cube"
+    free_episodes: int = 300  # free-view expert episodes for pm_dp (the pm_dp recipe's store)
+    fixed_episodes: int = 200  # fixed-camera expert episodes for DP (the ladder's rung 1 store)
+    pm_steps: int = 1600  # pm_dp training steps at the cpu preset's batch (256)
+    dp_steps: int = 1250  # DP training steps
+    eval_episodes: int = 20
+    videos: int = 4
+    workers: int = 2
+    # key=value overrides for both trainings, after the cpu preset (tests use tiny networks).
+    train_overrides: list[str] = field(default_factory=list)
+
+
+# Rough rates on 2 quiet cores, measured for these recipes (benchmarks/train_throughput.py,
+# docs/benchmarks.md): generation ~4 episodes/s, pm_dp ~4 steps/s and DP ~5 steps/s at batch
+# 256, ~1.5 s per evaluation episode on 2 workers.
+RATES = {"generate_ep_s": 0.25, "pm_step_s": 0.25, "dp_step_s": 0.2, "eval_ep_s": 1.5}
+
+
+def plan_seconds(cfg: DemoConfig) -> dict[str, float]:
+    """Each stage's expected seconds, for the announcement and the ETA lines."""
+    ev = cfg.eval_episodes * RATES["eval_ep_s"] + 15
+    return {
+        "generate free-view episodes": cfg.free_episodes * RATES["generate_ep_s"] + 10,
+        "generate fixed-camera episodes": cfg.fixed_episodes * RATES["generate_ep_s"] + 10,
+        "train pm_dp (free views)": cfg.pm_steps * RATES["pm_step_s"] + 20,
+        "train DP (fixed camera)": cfg.dp_steps * RATES["dp_step_s"] + 20,
+        "evaluate pm_dp from new views": ev,
+        "evaluate DP from its camera": ev,
+        "evaluate DP from new views": ev,
+    }
 
 
 def _minutes(s: float) -> str:
     return f"{s / 60:.1f} min"
 
 
-def plan_minutes(episodes: int, steps: int, eval_episodes: int, steps_per_s: float = 6.0) -> dict:
-    """A time estimate for the announcement: generation runs at ~2 episodes/s with 2 workers,
-    training at 5-7.5 steps/s on 2 quiet cores (measured for this recipe; 3 when the machine is
-    shared), an evaluation episode ~1.5 s."""
-    return {
-        "generate": episodes * 0.5 + 10,
-        "train": steps / steps_per_s + 20,
-        "evaluate": 2 * (eval_episodes * 1.5 + 10),
-    }
+class _Stages:
+    """Prints ``[k/N] stage ... (ETA)`` before each stage, the ETA from the plan scaled by how
+    far the finished stages ran over or under theirs."""
+
+    def __init__(self, plan: dict[str, float]) -> None:
+        self.plan, self.names = plan, list(plan)
+        self.t0 = time.time()
+        self.done_planned = 0.0
+        self.times: dict[str, float] = {}
+
+    def run(self, name: str, fn):
+        k = self.names.index(name) + 1
+        elapsed = time.time() - self.t0
+        speed = elapsed / self.done_planned if self.done_planned > 30 else 1.0
+        left = sum(self.plan[n] for n in self.names[k - 1 :]) * speed
+        print(f"[{k}/{len(self.names)}] {name} (elapsed {_minutes(elapsed)}, about {_minutes(left)} left)", flush=True)
+        t = time.time()
+        result = fn()
+        self.times[name] = time.time() - t
+        self.done_planned += self.plan[name]
+        return result
 
 
-def run_demo(
-    out: str | Path = "outputs/demo",
-    task: str = "pick_cube",
-    episodes: int = 200,
-    steps: int = 5000,
-    eval_episodes: int = 20,
-    videos: int = 4,
-    workers: int = 2,
-    progress: bool = True,
-) -> Path:
+def run_demo(out: str | Path = "outputs/demo", cfg: DemoConfig | None = None, progress: bool = True) -> Path:
     from anyview.data.generate import generate
+    from anyview.data.store import committed_episodes, open_store
     from anyview.evaluation import EvalConfig, evaluate
-    from anyview.train import TrainConfig, load_preset, train
+    from anyview.train import TrainConfig, apply_overrides, load_preset, train
 
+    cfg = cfg or DemoConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    est = plan_minutes(episodes, steps, eval_episodes)
-    total = sum(est.values())
+    plan = plan_seconds(cfg)
     print(
-        f"anyview demo: {task}, {episodes} expert episodes from one fixed camera -> DP (cpu preset, {steps} steps) "
-        f"-> {eval_episodes} closed-loop episodes from that camera, then {eval_episodes} from new viewpoints.\n"
-        f"This takes about {total / 60:.0f} minutes on a 2-core CPU "
-        f"(generate ~{_minutes(est['generate'])}, train ~{_minutes(est['train'])}, evaluate ~{_minutes(est['evaluate'])}).",
+        f"anyview demo on {cfg.task}: the problem and the answer, on the same unseen cameras.\n"
+        f"  the problem: DP trained on {cfg.fixed_episodes} episodes from one fixed camera, evaluated there and from new viewpoints;\n"
+        f"  the answer: pm_dp trained on {cfg.free_episodes} episodes from random cameras, evaluated from the same new viewpoints.\n"
+        f"About {_minutes(sum(plan.values()))} on 2 CPU cores.",
         flush=True,
     )
-    times = {}
-    store = out / f"{task}_fixed.zarr"
-    t0 = time.time()
-    resume = store.exists() and committed_episodes(open_store(store, check_values=False)) < episodes
-    if not store.exists() or resume:
-        generate(task, episodes, store, image_size=64, workers=workers, seed=0, view_space="fixed", resume=resume, progress=progress)
-    times["generate_s"] = time.time() - t0
+    stages = _Stages(plan)
+    stores = {"default": out / f"{cfg.task}_free_view.zarr", "fixed": out / f"{cfg.task}_fixed.zarr"}
+    counts = {"default": cfg.free_episodes, "fixed": cfg.fixed_episodes}
 
-    t0 = time.time()
-    cfg = TrainConfig.from_dict({**load_preset("cpu"), "max_steps": steps})
-    run = out / "dp"
-    train("dp", store, run, cfg, progress=progress)
-    times["train_s"] = time.time() - t0
+    def gen(space: str):
+        store = stores[space]
+        resume = store.exists() and committed_episodes(open_store(store, check_values=False)) < counts[space]
+        if not store.exists() or resume:
+            generate(cfg.task, counts[space], store, image_size=64, workers=cfg.workers, seed=0, view_space=space,
+                     resume=resume, progress=progress)  # fmt: skip
 
-    infos = {}
-    for name, space in (("eval_fixed", "fixed"), ("eval_free_view", "default")):
-        t0 = time.time()
-        ec = EvalConfig(str(run), task, episodes=eval_episodes, workers=workers, videos=videos, view_space=space)
-        infos[name] = evaluate(ec, out / name, progress=progress)
-        times[f"{name}_s"] = time.time() - t0
-    report = write_report(out, task, episodes, steps, run, infos, times)
-    a, f = infos["eval_fixed"]["aggregated"], infos["eval_free_view"]["aggregated"]
+    stages.run("generate free-view episodes", lambda: gen("default"))
+    stages.run("generate fixed-camera episodes", lambda: gen("fixed"))
+
+    runs = {"pm_dp": out / "pm_dp", "dp": out / "dp"}
+
+    def fit(policy: str, steps: int, space: str):
+        d = apply_overrides(load_preset("cpu", policy), [*cfg.train_overrides, f"max_steps={steps}"])
+        train(policy, stores[space], runs[policy], TrainConfig.from_dict(d), progress=progress)
+
+    stages.run("train pm_dp (free views)", lambda: fit("pm_dp", cfg.pm_steps, "default"))
+    stages.run("train DP (fixed camera)", lambda: fit("dp", cfg.dp_steps, "fixed"))
+
+    def ev(policy: str, space: str, folder: str):
+        path = out / folder
+        done = path / "eval_info.json"
+        if done.exists():  # a finished evaluation of this checkpoint and these episodes is kept
+            info = json.loads(done.read_text())
+            if info.get("train_step") == _step(runs[policy]) and info["aggregated"]["n_episodes"] == cfg.eval_episodes:
+                return info
+        ec = EvalConfig(str(runs[policy]), cfg.task, episodes=cfg.eval_episodes, seed=EVAL_SEED, workers=cfg.workers,
+                        videos=cfg.videos, view_space=space)  # fmt: skip
+        return evaluate(ec, path, progress=progress)
+
+    infos = {
+        "pm_dp_free_view": stages.run(
+            "evaluate pm_dp from new views", lambda: ev("pm_dp", "default", "eval_pm_dp_free_view")
+        ),
+        "dp_fixed": stages.run("evaluate DP from its camera", lambda: ev("dp", "fixed", "eval_dp_fixed")),
+        "dp_free_view": stages.run("evaluate DP from new views", lambda: ev("dp", "default", "eval_dp_free_view")),
+    }
+    story = story_picture(out, infos) if cfg.videos > 0 else None
+    report = write_report(out, cfg, infos, stages.times, story, time.time() - stages.t0)
+    a, b, c = (infos[k]["aggregated"] for k in ("pm_dp_free_view", "dp_fixed", "dp_free_view"))
     print(
-        f"DP on {task}: {a['pc_success']:.0f}% from its fixed camera ({a['n_success']}/{a['n_episodes']}, 95% CI "
-        f"{a['ci95_low']:.0f}-{a['ci95_high']:.0f}%), {f['pc_success']:.0f}% from new viewpoints "
-        f"({f['n_success']}/{f['n_episodes']}). Report: {report}",
+        f"{cfg.task} from {a['n_episodes']} unseen cameras: pm_dp {a['pc_success']:.0f}% ({a['n_success']}/{a['n_episodes']}), "
+        f"fixed-camera DP {c['pc_success']:.0f}% ({c['n_success']}/{c['n_episodes']}; {b['pc_success']:.0f}% from its own camera). "
+        f"Report: {report}",
         flush=True,
     )
     return report
+
+
+def _step(run: Path) -> int | None:
+    from anyview.train import load_checkpoint
+
+    last = run / "checkpoints" / "last.pt"
+    return load_checkpoint(last)["step"] if last.exists() else None
+
+
+def _first_row(sheet: Path, rows: int):
+    """The first episode's strip of a contact sheet (one strip per recorded episode, equal heights)."""
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(str(sheet))
+    return img[: img.shape[0] // rows]
+
+
+def story_picture(out: Path, infos: dict) -> Path:
+    """story.png: the first evaluation episode (one unseen camera and object placement) under the
+    fixed-camera DP and under pm_dp, five frames each with the predicted path drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [
+        ("dp_free_view", "DP trained from one fixed camera"),
+        ("pm_dp_free_view", "pm_dp trained from random cameras (ours)"),
+    ]
+    fig, axes = plt.subplots(len(rows), 1, figsize=(10, 4.6))
+    for ax, (key, label) in zip(axes, rows):
+        info = infos[key]
+        first = info["per_episode"][0]
+        verdict = "success" if first["success"] else "failure"
+        ax.imshow(_first_row(Path(info["contact_sheet"]), len(info["videos"])))
+        ax.set_title(f"{label}: {verdict} (seed {first['seed']}); {info['aggregated']['pc_success']:.0f}% over "
+                     f"{info['aggregated']['n_episodes']} unseen cameras", fontsize=9)  # fmt: skip
+        ax.axis("off")
+    fig.suptitle("The same camera, never seen in training: the problem and the answer", fontsize=11)
+    fig.tight_layout()
+    path = out / "story.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _final_loss(run: Path) -> float | None:
@@ -99,55 +212,63 @@ def _final_loss(run: Path) -> float | None:
     return lines[-1]["loss"] if lines else None
 
 
-def _row(label: str, info: dict) -> str:
+def _row(policy: str, trained: str, evaluated: str, info: dict) -> str:
     a = info["aggregated"]
     s = info["seeds"]
-    return (f"| {label} | **{a['pc_success']:.1f}%** ({a['n_success']}/{a['n_episodes']}) | "
+    return (f"| {policy} | {trained} | {evaluated} | **{a['pc_success']:.1f}%** ({a['n_success']}/{a['n_episodes']}) | "
             f"{a['ci95_low']:.1f}% – {a['ci95_high']:.1f}% | {s[0]}–{s[-1]} |")  # fmt: skip
 
 
-def write_report(out: Path, task: str, episodes: int, steps: int, run: Path, infos: dict, times: dict) -> Path:
-    fixed, free = infos["eval_fixed"], infos["eval_free_view"]
+def write_report(out: Path, cfg: DemoConfig, infos: dict, times: dict, story: Path | None, total_s: float) -> Path:
+    pm, fixed, free = infos["pm_dp_free_view"], infos["dp_fixed"], infos["dp_free_view"]
     rel = lambda p: str(Path(p).relative_to(out)) if p else "-"
-    videos = "\n".join(f"- [{Path(v).name}]({rel(v)})" for v in fixed["videos"] + free["videos"]) or "- (none)"
-    loss = _final_loss(run)
+    videos = (
+        "\n".join(f"- {k}: [{Path(v).name}]({rel(v)})" for k, i in infos.items() for v in i["videos"]) or "- (none)"
+    )
+    sheets = ", ".join(f"[{k}]({rel(i['contact_sheet'])})" for k, i in infos.items() if i.get("contact_sheet"))
+    t = cfg.task
+    times_md = "; ".join(f"{k} {_minutes(v)}" for k, v in times.items())
+    over = " ".join(cfg.train_overrides)
     text = f"""# anyview demo report
 
-Task **{task}**; Diffusion Policy trained on {episodes} expert episodes (store `{task}_fixed.zarr`, scene
-seeds from 0) seen from the task's one `fixed` camera, with the `cpu` preset (2 observation steps,
-56 px random crops, the simulation-only auxiliary object loss) for {steps} steps, then evaluated
-closed-loop on unseen object placements (seeds disjoint from the training seeds).
+Task **{t}**: the same {pm["aggregated"]["n_episodes"]} evaluation episodes (seeds {pm["seeds"][0]}–{pm["seeds"][-1]}, each a
+camera and an object placement never seen in training) for both policies.
 
-| evaluation | success | 95% Wilson interval | seeds |
-|---|---|---|---|
-{_row("the training camera (`fixed` view space)", fixed)}
-{_row("new free viewpoints (`default` view space)", free)}
+| policy | trained on | evaluated from | success | 95% Wilson interval | seeds |
+|---|---|---|---|---|---|
+{_row("pm_dp (point maps, ours)", f"{cfg.free_episodes} episodes, a new random camera each", "new viewpoints (`default` space)", pm)}
+{_row("DP", f"{cfg.fixed_episodes} episodes from one `fixed` camera", "new viewpoints (`default` space)", free)}
+{_row("DP", f"{cfg.fixed_episodes} episodes from one `fixed` camera", "its training camera (`fixed`)", fixed)}
 
-Final training loss {loss if loss is None else f'{loss:.4f}'}. Time: generate {_minutes(times['generate_s'])},
-train {_minutes(times['train_s'])}, evaluate {_minutes(times['eval_fixed_s'] + times['eval_free_view_s'])}.
+The second row is the problem anyview is for: a policy trained from one camera fails when the camera
+moves. The first is the answer: pm_dp lifts every pixel into the robot's frame through the camera's
+calibration, so a new camera shows it the same scene. Both train with the `cpu` preset (2 observation
+steps, 56 px random crops, batch 256 in bf16; pm_dp {cfg.pm_steps} steps, DP {cfg.dp_steps}) including
+its simulation-only auxiliary loss on the object's position (`policy.aux_object_weight`), which a
+real dataset does not have. Final training losses: pm_dp {_fmt(_final_loss(out / "pm_dp"))}, DP {_fmt(_final_loss(out / "dp"))}.
 
-The second row is the problem anyview is for: a policy trained from one camera is not expected to
-work when the camera moves. The Calibration Diffusion Policy (`anyview train --policy cal_dp`) and
-the point-map policy (`--policy pm_dp`) are trained on free-view stores for that; their measured
-results, and the ladder this recipe was chosen on, are in docs/results/ladder/README.md. Nothing
-here has been run at the `paper` preset.
+{f"![the same unseen camera under both policies]({rel(story)})" if story else ""}
 
-Pictures: contact sheets [fixed camera]({rel(fixed['contact_sheet'])}) and
-[free view]({rel(free['contact_sheet'])}) (predicted 8-step end-effector path drawn through the
-calibration; green frame = success), the [loss curve](dp/loss_curve.png), and videos:
+Time: {_minutes(total_s)} in all ({times_md}).
+
+Pictures: contact sheets ({sheets}; the predicted 8-step end-effector path drawn through the
+calibration, green frame = success), loss curves [pm_dp](pm_dp/loss_curve.png) and
+[DP](dp/loss_curve.png), and videos:
 
 {videos}
 
-Per-episode results: [eval_fixed/eval_info.json](eval_fixed/eval_info.json),
-[eval_free_view/eval_info.json](eval_free_view/eval_info.json).
+Per-episode results: {", ".join(f"[{k}/eval_info.json]({rel(Path(i['contact_sheet'] or out / k).parent / 'eval_info.json') if i.get('contact_sheet') else k})" for k, i in infos.items())}.
 
-Reproduce:
+Reproduce (rerunning `anyview demo` resumes what is done):
 
 ```
-anyview generate --task {task} --episodes {episodes} --view-space fixed --image-size 64 --out {out}/{task}_fixed.zarr
-anyview train --policy dp --dataset {out}/{task}_fixed.zarr --out {out}/dp --max-steps {steps}
-anyview eval --checkpoint {out}/dp --task {task} --episodes {fixed['aggregated']['n_episodes']} --view-space fixed --out {out}/eval_fixed
-anyview eval --checkpoint {out}/dp --task {task} --episodes {free['aggregated']['n_episodes']} --view-space default --out {out}/eval_free_view
+anyview generate --task {t} --episodes {cfg.free_episodes} --view-space default --out {out}/{t}_free_view.zarr
+anyview generate --task {t} --episodes {cfg.fixed_episodes} --view-space fixed --out {out}/{t}_fixed.zarr
+anyview train --policy pm_dp --dataset {out}/{t}_free_view.zarr --out {out}/pm_dp --max-steps {cfg.pm_steps} {over}
+anyview train --policy dp --dataset {out}/{t}_fixed.zarr --out {out}/dp --max-steps {cfg.dp_steps} {over}
+anyview eval --checkpoint {out}/pm_dp --task {t} --episodes {cfg.eval_episodes} --out {out}/eval_pm_dp_free_view
+anyview eval --checkpoint {out}/dp --task {t} --episodes {cfg.eval_episodes} --view-space fixed --out {out}/eval_dp_fixed
+anyview eval --checkpoint {out}/dp --task {t} --episodes {cfg.eval_episodes} --view-space default --out {out}/eval_dp_free_view
 ```
 """
     path = out / "report.md"
@@ -155,3 +276,7 @@ anyview eval --checkpoint {out}/dp --task {task} --episodes {free['aggregated'][
     tmp.write_text(text)
     tmp.replace(path)
     return path
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.4f}"

@@ -324,6 +324,34 @@ def depth_to_base_points(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tu
     return base, valid.view(n, h * w)
 
 
+def depth_to_point_map(depth: Tensor, intrinsics: Tensor, calib: Tensor, out: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Torch, batched: :func:`depth_to_base_points` laid out as images, base-frame points
+    [N, 3, H, W] (channels first, contiguous or written into ``out``) and validity [N, 1, H, W]
+    of z-depth images [N, 1, H, W]. The same points up to float rounding (~1e-7 m), computed
+    pixel by pixel as ``p_B[j] = sum_i R[i, j] (p_C[i] - t[i])`` in nine multiply-adds over whole
+    planes, which runs about twice as fast on a CPU as the [N, H*W, 3] @ [3, 3] product and
+    gives each pixel the same bits whatever the image size (a crop's points are the crop of the
+    full image's)."""
+    import torch
+
+    from anyview.nn.pose import calib_to_pose
+
+    n, _, h, w = depth.shape
+    z = depth[:, 0].float()
+    valid = torch.isfinite(z) & (z > 0)
+    z = torch.where(valid, z, torch.zeros_like(z))
+    rx, ry = _pixel_rays(intrinsics, h, w)
+    t = calib_to_pose(calib.float())
+    rot, trans = t[:, :3, :3, None, None], t[:, :3, 3, None, None]  # [N,3,3,1,1], [N,3,1,1]
+    cam = (rx * z - trans[:, 0], ry * z - trans[:, 1], z - trans[:, 2])  # p_C - t, [N,H,W] each
+    if out is None:
+        out = torch.empty((n, 3, h, w), dtype=torch.float32, device=depth.device)
+    for j in range(3):
+        torch.mul(cam[0], rot[:, 0, j], out=out[:, j])
+        out[:, j].addcmul_(cam[1], rot[:, 1, j]).addcmul_(cam[2], rot[:, 2, j])
+    return out, valid[:, None]
+
+
 def plane_depth(
     intrinsics: Tensor, calib: Tensor, height: int, width: int, plane_z: float, max_depth: float = 4.0
 ) -> Tensor:

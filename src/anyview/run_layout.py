@@ -7,8 +7,9 @@ from __future__ import annotations
 from pathlib import Path
 
 # A run folder's final weights, in the order they are preferred: Cal. DP's stage 2, then its
-# stage 1 (a stage-2 run interrupted before its first checkpoint), then a one-stage run's.
-RUN_CHECKPOINTS = ("stage2/checkpoints/last.pt", "stage1/checkpoints/last.pt", "checkpoints/last.pt")
+# stage 1 (a stage-2 run interrupted before its first checkpoint), then a one-stage run's, then
+# a release folder's (`anyview release`: the EMA weights alone).
+RUN_CHECKPOINTS = ("stage2/checkpoints/last.pt", "stage1/checkpoints/last.pt", "checkpoints/last.pt", "policy.pt")
 
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"  # the repo's configs/ (editable install)

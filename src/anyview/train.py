@@ -22,6 +22,7 @@ equals the single-process gradient of the global batch (tests/test_ddp.py).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import inspect
 import json
@@ -70,6 +71,17 @@ class TrainConfig:
     ema: bool = True
     checkpoint_every: int = 500  # steps between periodic checkpoints (``last`` every log step too)
     log_every: int = 20
+    # Steps between writes of checkpoints/last.pt (None: every log step). A resume is exact from
+    # any step; this only sets how many steps a killed run repeats.
+    last_every: int | None = None
+    # "bf16": the loss and its backward under CPU/GPU autocast to bfloat16 (weights, optimiser
+    # and EMA stay float32; the convolutions and matmuls run in bf16). "fp32": plain float32.
+    precision: str = "fp32"
+    # AdamW as one fused kernel over all parameters (torch's fused=True) instead of a loop over
+    # tensors: faster, the same update up to float rounding.
+    fused_adamw: bool = False
+    # Gather the next batches in a background thread while the step runs (the same batches).
+    prefetch: bool = False
     seed: int = 0
     threads: int | None = None  # torch CPU threads; None = torch's default
     # Train without the frames whose action repeats the previous one (the expert's settle waits;
@@ -226,9 +238,73 @@ def _batches(ds, batch_size: int, seed: int, epoch: int, rank: int = 0, world: i
     g = torch.Generator().manual_seed(seed * 100003 + epoch)
     order = torch.randperm(len(ds), generator=g).tolist()
     local = local_batch_size(batch_size, world)
+    gather = getattr(ds, "batch", None)  # FreeViewDataset gathers a batch at once; a list of samples stacks
     for i in range(start * batch_size, len(order) - batch_size + 1, batch_size):
-        items = [ds[j] for j in order[i + rank * local : i + (rank + 1) * local]]
+        idx = order[i + rank * local : i + (rank + 1) * local]
+        if gather is not None:
+            yield gather(idx)
+            continue
+        items = [ds[j] for j in idx]
         yield {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def prefetch(batches, depth: int = 2):
+    """``batches`` produced in a background thread, ``depth`` ahead of the consumer, in order.
+
+    The reader's gathers (NumPy copies that release the GIL) then run on the core the training
+    step leaves idle between its small ops, instead of in front of every step. The batches and
+    their order are those of ``batches``; an error in the reader is raised in the consumer; a
+    consumer that stops early (the last step falls mid-epoch) stops the thread."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def produce() -> None:
+        try:
+            for b in batches:
+                while not stop.is_set():
+                    try:
+                        q.put(("ok", b), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(("ok", done))
+        except BaseException as e:  # noqa: BLE001 (handed to the consumer, raised there)
+            q.put(("error", e))
+
+    thread = threading.Thread(target=produce, name="anyview-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            kind, item = q.get()
+            if kind == "error":
+                raise item
+            if item is done:
+                return
+            yield item
+    finally:
+        stop.set()
+        while thread.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                pass
+            thread.join(timeout=0.05)
+
+
+PRECISIONS = ("fp32", "bf16")
+
+
+def autocast(device: torch.device, precision: str):
+    """The context a training forward runs in: bf16 autocast, or nothing for fp32."""
+    if precision == "bf16":
+        return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
 
 
 class _LossModule(nn.Module):
@@ -299,7 +375,11 @@ def train_stage(
     dev = D.device()
     policy.to(dev)
     params = [p for p in (params if params is not None else policy.parameters()) if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
+    if cfg.precision not in PRECISIONS:
+        raise BadConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {cfg.precision!r}")
+    if cfg.last_every is not None and cfg.last_every < 1:
+        raise BadConfigError(f"last_every must be >= 1 (or null: every log step), got {cfg.last_every}")
+    opt = torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay, fused=True if cfg.fused_adamw else None)
     steps_per_epoch = len(ds) // cfg.batch_size
     if steps_per_epoch == 0:
         raise BadConfigError(f"batch size {cfg.batch_size} is larger than the dataset ({len(ds)} samples)")
@@ -356,6 +436,8 @@ def train_stage(
 
     # A run starting from step 0 replaces whatever metrics a folder holds without weights (an
     # attempt killed before its first checkpoint, a published copy's restored metrics).
+    if main and step > 0:
+        _truncate_metrics(run / "metrics.jsonl", step)
     log = (run / "metrics.jsonl").open("a" if step > 0 else "w") if main else None
     tb = _tensorboard(tb_dir if tb_dir is not None else run / "tb") if main else None
     policy.train()
@@ -364,12 +446,14 @@ def train_stage(
     try:
         while step < total:
             epoch, skip = divmod(step, steps_per_epoch)
-            for batch in _batches(ds, cfg.batch_size, cfg.seed, epoch, rank, world, start=skip):
+            batches = _batches(ds, cfg.batch_size, cfg.seed, epoch, rank, world, start=skip)
+            for batch in prefetch(batches) if cfg.prefetch else batches:
                 if dev.type != "cpu":
                     batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
                 if hasattr(policy, "set_progress"):  # schedules inside the loss (Cal. DP's noise curriculum)
                     policy.set_progress(step / total)
-                loss = model(batch)
+                with autocast(dev, cfg.precision):
+                    loss = model(batch)
                 # The mean over ranks, before backward: a NaN on any rank stops every rank here.
                 mean = D.all_reduce_mean(loss.detach())
                 if not torch.isfinite(mean):
@@ -396,7 +480,8 @@ def train_stage(
                         tb.add_scalar("train/lr", rec["lr"], step)
                     bar.set_postfix(loss=f"{rec['loss']:.4f}")
                     losses = []
-                    checkpoint(last)
+                    if cfg.last_every is None or step % cfg.last_every == 0:
+                        checkpoint(last)
                 if step % cfg.checkpoint_every == 0:
                     checkpoint(ckdir / f"step_{step}.pt")
                 if on_step is not None:
@@ -414,6 +499,18 @@ def train_stage(
         write_curves(run)
     D.barrier()  # what rank 0 wrote is there before any rank returns (a next stage, a caller's load)
     return {"steps": step, "checkpoint": str(last)}
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Drop the records logged after ``step`` (the checkpoint a run resumes from): with
+    ``last_every`` a killed run logged steps that it repeats after resuming, and its log must
+    hold each step once."""
+    if not path.exists():
+        return
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    keep = [line for line in lines if json.loads(line)["step"] <= step]
+    if len(keep) != len(lines):
+        path.write_text("".join(line + "\n" for line in keep))
 
 
 def write_curves(run: Path) -> None:

@@ -186,6 +186,31 @@ class FreeViewDataset(torch.utils.data.Dataset):
         act = np.clip(np.arange(t, t + self.horizon), s, n - 1)
         return obs, act, int(e)
 
+    def batch(self, ts) -> dict[str, torch.Tensor]:
+        """The samples ``ts`` stacked, as ``torch.stack`` of :meth:`__getitem__` would give them
+        (the same values, bit for bit), gathered with one fancy index per array instead of a
+        Python loop over samples: the training loop's reader."""
+        ts = np.asarray(ts, np.int64)
+        e = self.frame_episode[ts]
+        s, n = self.ep_start[e][:, None], self.ep_end[e][:, None] - 1
+        obs = np.clip(ts[:, None] + np.arange(1 - self.n_obs, 1), s, n)  # [B, n_obs]
+        act = np.clip(ts[:, None] + np.arange(self.horizon), s, n)  # [B, horizon]
+        out = {
+            "rgb": torch.from_numpy(np.ascontiguousarray(self.rgb[obs].transpose(0, 1, 4, 2, 3))),
+            "depth": torch.from_numpy(self.depth[obs].astype(np.float32)[:, :, None] / 1000.0),
+            "state": torch.from_numpy(self.state_n[obs]),
+            "action": torch.from_numpy(self.action_n[act]),
+            "calib": torch.from_numpy(self.calib[e]),
+            "intrinsics": torch.from_numpy(self.intrinsics[e]),
+        }
+        if self.object_cam is not None:
+            out["object_cam"] = torch.from_numpy(self.object_cam[obs[:, -1]])
+            out["object_base"] = torch.from_numpy(self.object_base[obs[:, -1]])
+        if self.canonical:
+            out["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 1, 4, 2, 3)))
+            out["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, :, None] / 1000.0)
+        return out
+
     def __getitem__(self, t: int) -> dict[str, torch.Tensor]:
         obs, act, e = self.indices(int(t))
         item = {

@@ -48,6 +48,24 @@ class CropAugment(nn.Module):
         left = torch.randint(0, w - cw + 1, (n,))
         return self._gather(rgb, top, left), self._gather(depth, top, left)
 
+    def windows(self, n: int, h: int, w: int) -> tuple[torch.Tensor, torch.Tensor] | tuple[int, int]:
+        """The crop windows' corners for ``n`` images of ``h`` x ``w``: per-image (top [N],
+        left [N]) drawn as :meth:`crop_channels` draws them in training, the centre (top, left)
+        as two ints in eval."""
+        ch, cw = self.crop_h, self.crop_w
+        if ch > h or cw > w:
+            raise ValueError(f"crop {ch}x{cw} is larger than the image {h}x{w}")
+        if not self.training:
+            return (h - ch) // 2, (w - cw) // 2
+        return torch.randint(0, h - ch + 1, (n,)), torch.randint(0, w - cw + 1, (n,))
+
+    def crop_at(self, x: torch.Tensor, corners) -> torch.Tensor:
+        """``x`` [N,C,H,W] cropped at :meth:`windows`' corners (so several tensors share them)."""
+        top, left = corners
+        if isinstance(top, int):
+            return x[..., top : top + self.crop_h, left : left + self.crop_w]
+        return self._gather(x, top, left)
+
     def crop_channels(self, x: torch.Tensor) -> torch.Tensor:
         """One window per image for every channel of ``x`` [N,C,H,W] (e.g. RGB, a per-pixel XYZ
         map and its validity stacked): the windows of :meth:`forward`, drawn the same way."""
@@ -67,6 +85,19 @@ class CropAugment(nn.Module):
 
     def extra_repr(self) -> str:
         return f"crop_size=({self.crop_h}, {self.crop_w})"
+
+
+def shift_intrinsics(intrinsics: torch.Tensor, corners) -> torch.Tensor:
+    """Intrinsics [N,4] (fx, fy, cx, cy) of the crops at ``corners`` (:meth:`CropAugment.windows`):
+    a crop of a pinhole image is the same camera with its principal point moved by the corner."""
+    top, left = corners
+    dev = intrinsics.device
+    top = torch.as_tensor(top, dtype=torch.float32, device=dev)
+    left = torch.as_tensor(left, dtype=torch.float32, device=dev)
+    out = intrinsics.float().clone()
+    out[:, 2] -= left
+    out[:, 3] -= top
+    return out
 
 
 def crop_windows(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, height: int, width: int) -> torch.Tensor:

@@ -2,7 +2,7 @@
 
 Cal. DP hands the calibration to the network as seven numbers; pm_dp uses it the way geometry
 does. Every frame's depth is back-projected through the intrinsics and the calibration the
-policy is *told* (``batch["calib"]``; :func:`anyview.geometry.depth_to_base_points`, as DP3 and
+policy is *told* (``batch["calib"]``; :func:`anyview.geometry.depth_to_point_map`, the image layout of DP3's and
 the background removal) into each pixel's 3-D point in the robot base frame. The image encoder
 sees 7 channels: RGB (normalised as :class:`~anyview.nn.encoders.RgbdEncoder` does), the point
 scaled by the task's workspace box into [-1, 1] (clamped to ``pm_clip``; 0 where the depth is
@@ -35,7 +35,7 @@ from torch.nn import functional as F
 from anyview.data.background import BackgroundRemoval
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError
-from anyview.geometry import depth_to_base_points, plane_depth
+from anyview.geometry import depth_to_point_map, plane_depth
 from anyview.nn.encoders import (
     _RGB_MEAN,
     _RGB_STD,
@@ -46,6 +46,7 @@ from anyview.nn.encoders import (
     check_history,
     join_features,
     newest_frames,
+    shift_intrinsics,
 )
 from anyview.nn.unet1d import ConditionalUnet1D
 from anyview.policies.base import PolicyConfig
@@ -68,9 +69,7 @@ def point_map(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor,
     (metres, 0 = no reading), intrinsics [N,4] and calibrations [N,7] (``T_cam_from_base``)."""
     if depth.dim() != 4 or depth.shape[1] != 1:
         raise ValueError(f"depth must be [N,1,H,W], got {tuple(depth.shape)}")
-    n, _, h, w = depth.shape
-    pts, valid = depth_to_base_points(depth[:, 0], intrinsics, calib)
-    return pts.view(n, h, w, 3).permute(0, 3, 1, 2), valid.view(n, 1, h, w)
+    return depth_to_point_map(depth, intrinsics, calib)
 
 
 def scale_points(
@@ -79,12 +78,19 @@ def scale_points(
     """Points [N,3,H,W] scaled by the box ``lo..hi`` [3]: without ``origin`` the box onto
     [-1, 1]^3; with ``origin`` [N,3], ``(p - origin) / (hi - lo)``. Clamped to [-clip, clip],
     0 where invalid."""
+    return scale_points_(xyz.clone(), valid, lo, hi, clip, origin)
+
+
+def scale_points_(
+    xyz: Tensor, valid: Tensor, lo: Tensor, hi: Tensor, clip: float = 1.0, origin: Tensor | None = None
+) -> Tensor:
+    """:func:`scale_points` in place on ``xyz`` (which may be a view into the encoder's input)."""
     lo, hi = lo.view(1, 3, 1, 1), hi.view(1, 3, 1, 1)
     if origin is None:
-        s = (xyz - (lo + hi) * 0.5) / ((hi - lo) * 0.5)
+        xyz.sub_((lo + hi) * 0.5).div_((hi - lo) * 0.5)
     else:
-        s = (xyz - origin.view(-1, 3, 1, 1)) / (hi - lo)
-    return s.clamp(-clip, clip).masked_fill(~valid, 0.0)
+        xyz.sub_(origin.view(-1, 3, 1, 1)).div_(hi - lo)
+    return xyz.clamp_(-clip, clip).masked_fill_(~valid, 0.0)
 
 
 def pool_point_map(xyz: Tensor, valid: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tensor]:
@@ -207,14 +213,20 @@ class PointMapEncoder(nn.Module):
         n, _, h, w = rgb.shape
         if self.depth_source == "plane":  # no sensor: where each pixel's ray meets the table
             depth = plane_depth(intrinsics, calib, h, w, self.plane_z)[:, None]
-        xyz, valid = point_map(depth, intrinsics, calib)  # full resolution, before any crop
+        if self.crop is not None:
+            # Crop first, then lift: a crop is the same camera with a shifted principal point, so
+            # the crop's points are the full map's points under the window (the same bits), for a
+            # third less lifting and a crop of 4 small channels instead of 7 float ones.
+            corners = self.crop.windows(n, h, w)
+            rgb, depth = self.crop.crop_at(rgb, corners), self.crop.crop_at(depth, corners)
+            intrinsics = shift_intrinsics(intrinsics, corners)
+            h, w = rgb.shape[-2:]
         x = torch.empty((n, IN_CHANNELS, h, w), dtype=torch.float32, device=rgb.device)
         scale = self.rgb_scale_u8 if rgb.dtype == torch.uint8 else self.rgb_scale
         x[:, :3].copy_(rgb).mul_(scale).add_(self.rgb_shift)
-        x[:, 3:6] = scale_points(xyz, valid, self.box_lo, self.box_hi, self.clip, origin if self.relative else None)
+        xyz, valid = depth_to_point_map(depth, intrinsics, calib, out=x[:, 3:6])
+        scale_points_(xyz, valid, self.box_lo, self.box_hi, self.clip, origin if self.relative else None)
         x[:, 6:] = valid
-        if self.crop is not None:
-            x = self.crop.crop_channels(x)  # one window for RGB, XYZ and validity
         return x
 
     def forward(
