@@ -17,8 +17,9 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The main job at laptop scale (about 15-20 min on 2 cores): viewpoints gallery, then generate ->
-# train DP from the fixed camera -> evaluate there and from free views -> outputs/demo/report.md. Rerunning resumes what is done.
+# The main job at laptop scale (about 15 min on 2 cores): viewpoints gallery, then the problem and
+# the answer side by side: DP from one fixed camera and pm_dp from random cameras, evaluated on the
+# same unseen cameras -> outputs/demo/report.md and story.png. Rerunning resumes what is done.
 demo: $(STAMP)
 	$(BIN)/anyview gallery --task all --image-size 96 --out outputs/demo/viewpoints.png
 	@echo "wrote outputs/demo/viewpoints.png: each task from 4 random free-view cameras, base-frame axes drawn through each calibration"

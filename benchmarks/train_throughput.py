@@ -130,6 +130,7 @@ def main(argv=None) -> None:
                 if p.returncode != 0:
                     raise SystemExit(f"{label} / {policy} failed:\n{p.stderr[-3000:]}")
                 rec = json.loads(p.stdout.strip().splitlines()[-1])
+                rec["run"] = str(run)
                 results.setdefault(policy, {}).setdefault(label, []).append(rec)
                 print(f"round {r + 1}/{args.rounds} {policy:6s} {label:40s} {rec['samples_per_s']:7.0f} samples/s "
                       f"({rec['steps_per_s']:.2f} steps/s, batch {rec['batch_size']})", flush=True)  # fmt: skip
@@ -152,12 +153,25 @@ def main(argv=None) -> None:
             }
             for label, recs in by_label.items()
         }
+    # Same recipe, same bits? Each variant's first-round final weights against the baseline's (only
+    # where the batch size is the same: another batch is another training).
+    import torch
+
+    for by_label in report["policies"].values():
+        base_run = by_label["baseline"]["rounds"][0]
+        ref = torch.load(Path(base_run["run"]) / "checkpoints/last.pt", weights_only=False)["model"]
+        for v in by_label.values():
+            first = v["rounds"][0]
+            if first["batch_size"] == base_run["batch_size"] and v is not by_label["baseline"]:
+                w = torch.load(Path(first["run"]) / "checkpoints/last.pt", weights_only=False)["model"]
+                v["max_weight_diff_vs_baseline"] = max(float((w[k].float() - ref[k].float()).abs().max()) for k in ref)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1))
     for policy, by_label in report["policies"].items():
         for label, v in by_label.items():
-            print(f"{policy:6s} {label:40s} {v['samples_per_s']:7.0f} samples/s  x{v['ratio_to_baseline']:.2f}")
+            same = f"  (weights vs baseline: max |diff| {v['max_weight_diff_vs_baseline']:.3g})" if "max_weight_diff_vs_baseline" in v else ""
+            print(f"{policy:6s} {label:40s} {v['samples_per_s']:7.0f} samples/s  x{v['ratio_to_baseline']:.2f}{same}")
     print(f"wrote {out}")
 
 

@@ -90,7 +90,7 @@ def test_bf16_autocast_within_tolerance_of_fp32(store, policy):
     for precision in ("fp32", "bf16"):
         with autocast(dev, precision):
             pol.train()
-            losses[precision] = float(pol.compute_loss(batch, generator=torch.Generator().manual_seed(1)))
+            losses[precision] = float(pol.compute_loss(batch, generator=torch.Generator().manual_seed(1)).detach())
     assert abs(losses["bf16"] - losses["fp32"]) <= 0.03 * losses["fp32"], losses
     pol.eval()
     obs = {k: v for k, v in batch.items() if k != "action"}
@@ -171,3 +171,22 @@ def test_bad_fast_settings_are_refused_before_training(store, tmp_path, key, val
     with pytest.raises(BadConfigError, match=match):
         train("dp", store, tmp_path / "run", tiny(**{key: value}), progress=False)
     assert not (tmp_path / "run/checkpoints").exists()
+
+
+def test_cpu_fast_preset_is_the_cpu_preset_with_its_own_keys(tmp_path, monkeypatch):
+    import anyview.train as T
+
+    cpu, fast = T.load_preset("cpu"), T.load_preset("cpu_fast")
+    assert fast["policy"] == cpu["policy"]  # the same networks, data and observation settings
+    changed = {k for k in fast if fast[k] != cpu.get(k)}
+    assert changed == {"batch_size", "lr", "precision", "fused_adamw", "prefetch", "last_every"}
+    TrainConfig.from_dict(fast)
+    (tmp_path / "a.yaml").write_text("base: b\nlr: 1.0\npolicy:\n  crop: 40\n")
+    (tmp_path / "b.yaml").write_text("base: a\n")
+    (tmp_path / "c.yaml").write_text("base: cpu\npolicy:\n  crop: 40\n")
+    real = T.preset_path
+    monkeypatch.setattr(T, "preset_path", lambda name: tmp_path / f"{name}.yaml" if name in {"a", "b", "c"} else real(name))
+    with pytest.raises(BadConfigError, match="its own base"):
+        T.load_preset("a")
+    c = T.load_preset("c")
+    assert c["policy"] == {**cpu["policy"], "crop": 40} and c["batch_size"] == cpu["batch_size"]

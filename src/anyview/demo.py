@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-EVAL_SEED = 100_000  # the evaluator's default first seed; the stores use seeds from 0
+EVAL_SEED = 200_000  # report seeds: no recipe was chosen on them (the development seeds are 100000+); the stores use 0+
 
 
 @dataclass
@@ -34,19 +34,22 @@ class DemoConfig:
     task: str = "pick_cube"
     free_episodes: int = 300  # free-view expert episodes for pm_dp (the pm_dp recipe's store)
     fixed_episodes: int = 200  # fixed-camera expert episodes for DP (the ladder's rung 1 store)
-    pm_steps: int = 1600  # pm_dp training steps at the cpu preset's batch (256)
-    dp_steps: int = 1250  # DP training steps
+    preset: str = "cpu_fast"  # both trainings: the cpu recipe at batch 128 in bf16
+    # pm_dp: the cpu recipe's 6,400 x 64 samples at batch 128 (88% on the development seeds, 8 min).
+    pm_steps: int = 3200
+    # DP: only there to show the problem; a third of the cpu recipe's samples.
+    dp_steps: int = 1200
     eval_episodes: int = 20
     videos: int = 4
     workers: int = 2
-    # key=value overrides for both trainings, after the cpu preset (tests use tiny networks).
+    # key=value overrides for both trainings, after the preset (tests use tiny networks).
     train_overrides: list[str] = field(default_factory=list)
 
 
 # Rough rates on 2 quiet cores, measured for these recipes (benchmarks/train_throughput.py,
-# docs/benchmarks.md): generation ~4 episodes/s, pm_dp ~4 steps/s and DP ~5 steps/s at batch
-# 256, ~1.5 s per evaluation episode on 2 workers.
-RATES = {"generate_ep_s": 0.25, "pm_step_s": 0.25, "dp_step_s": 0.2, "eval_ep_s": 1.5}
+# docs/benchmarks.md): generation ~4 episodes/s, pm_dp ~6.5 steps/s and DP ~8 steps/s at batch
+# 128 (the host's speed varies by a third and more), ~1.5 s per evaluation episode on 2 workers.
+RATES = {"generate_ep_s": 0.25, "pm_step_s": 0.15, "dp_step_s": 0.125, "eval_ep_s": 1.5}
 
 
 def plan_seconds(cfg: DemoConfig) -> dict[str, float]:
@@ -124,7 +127,7 @@ def run_demo(out: str | Path = "outputs/demo", cfg: DemoConfig | None = None, pr
     runs = {"pm_dp": out / "pm_dp", "dp": out / "dp"}
 
     def fit(policy: str, steps: int, space: str):
-        d = apply_overrides(load_preset("cpu", policy), [*cfg.train_overrides, f"max_steps={steps}"])
+        d = apply_overrides(load_preset(cfg.preset, policy), [*cfg.train_overrides, f"max_steps={steps}"])
         train(policy, stores[space], runs[policy], TrainConfig.from_dict(d), progress=progress)
 
     stages.run("train pm_dp (free views)", lambda: fit("pm_dp", cfg.pm_steps, "default"))
@@ -242,8 +245,8 @@ camera and an object placement never seen in training) for both policies.
 
 The second row is the problem anyview is for: a policy trained from one camera fails when the camera
 moves. The first is the answer: pm_dp lifts every pixel into the robot's frame through the camera's
-calibration, so a new camera shows it the same scene. Both train with the `cpu` preset (2 observation
-steps, 56 px random crops, batch 256 in bf16; pm_dp {cfg.pm_steps} steps, DP {cfg.dp_steps}) including
+calibration, so a new camera shows it the same scene. Both train with the `{cfg.preset}` preset (2 observation
+steps, 56 px random crops; pm_dp {cfg.pm_steps} steps, DP {cfg.dp_steps}) including
 its simulation-only auxiliary loss on the object's position (`policy.aux_object_weight`), which a
 real dataset does not have. Final training losses: pm_dp {_fmt(_final_loss(out / "pm_dp"))}, DP {_fmt(_final_loss(out / "dp"))}.
 
@@ -257,18 +260,18 @@ calibration, green frame = success), loss curves [pm_dp](pm_dp/loss_curve.png) a
 
 {videos}
 
-Per-episode results: {", ".join(f"[{k}/eval_info.json]({rel(Path(i['contact_sheet'] or out / k).parent / 'eval_info.json') if i.get('contact_sheet') else k})" for k, i in infos.items())}.
+Per-episode results: {", ".join(f"[eval_{k}/eval_info.json](eval_{k}/eval_info.json)" for k in infos)}.
 
 Reproduce (rerunning `anyview demo` resumes what is done):
 
 ```
 anyview generate --task {t} --episodes {cfg.free_episodes} --view-space default --out {out}/{t}_free_view.zarr
 anyview generate --task {t} --episodes {cfg.fixed_episodes} --view-space fixed --out {out}/{t}_fixed.zarr
-anyview train --policy pm_dp --dataset {out}/{t}_free_view.zarr --out {out}/pm_dp --max-steps {cfg.pm_steps} {over}
-anyview train --policy dp --dataset {out}/{t}_fixed.zarr --out {out}/dp --max-steps {cfg.dp_steps} {over}
-anyview eval --checkpoint {out}/pm_dp --task {t} --episodes {cfg.eval_episodes} --out {out}/eval_pm_dp_free_view
-anyview eval --checkpoint {out}/dp --task {t} --episodes {cfg.eval_episodes} --view-space fixed --out {out}/eval_dp_fixed
-anyview eval --checkpoint {out}/dp --task {t} --episodes {cfg.eval_episodes} --view-space default --out {out}/eval_dp_free_view
+anyview train --policy pm_dp --dataset {out}/{t}_free_view.zarr --out {out}/pm_dp --preset {cfg.preset} --max-steps {cfg.pm_steps} {over}
+anyview train --policy dp --dataset {out}/{t}_fixed.zarr --out {out}/dp --preset {cfg.preset} --max-steps {cfg.dp_steps} {over}
+anyview eval --checkpoint {out}/pm_dp --task {t} --episodes {cfg.eval_episodes} --seed {EVAL_SEED} --out {out}/eval_pm_dp_free_view
+anyview eval --checkpoint {out}/dp --task {t} --episodes {cfg.eval_episodes} --seed {EVAL_SEED} --view-space fixed --out {out}/eval_dp_fixed
+anyview eval --checkpoint {out}/dp --task {t} --episodes {cfg.eval_episodes} --seed {EVAL_SEED} --view-space default --out {out}/eval_dp_free_view
 ```
 """
     path = out / "report.md"

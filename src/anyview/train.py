@@ -117,11 +117,7 @@ _PRESET_KEYS_NOT_FOR = {"calib_est": ("crop",)}
 def load_preset(name: str, policy: str | None = None) -> dict:
     """The preset's config dict; for ``policy``, without the preset keys that do not apply to it
     (dropped with a note; the same key set as an explicit override still reaches the policy's check)."""
-    path = preset_path(name)
-    if not path.exists():
-        valid = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
-        raise BadConfigError(f"unknown preset {name!r}; valid presets: {', '.join(valid)}")
-    d = yaml.safe_load(path.read_text()) or {}
+    d = _read_preset(name)
     pol = d.get("policy") or {}
     for key in _PRESET_KEYS_NOT_FOR.get(policy or "", ()):
         if pol.get(key) is not None:
@@ -129,6 +125,24 @@ def load_preset(name: str, policy: str | None = None) -> dict:
                 print(f"note: the {name} preset's policy.{key}={pol[key]} is off for {policy}", flush=True)
             pol[key] = None
     return d
+
+
+def _read_preset(name: str, seen: tuple[str, ...] = ()) -> dict:
+    """A preset file's dict; one with ``base: OTHER`` is OTHER's dict with its own keys on top
+    (``policy`` merged key by key), so a variant preset states only what it changes."""
+    if name in seen:
+        raise BadConfigError(f"preset {name!r} is its own base ({' -> '.join((*seen, name))})")
+    path = preset_path(name)
+    if not path.exists():
+        valid = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+        raise BadConfigError(f"unknown preset {name!r}; valid presets: {', '.join(valid)}")
+    d = yaml.safe_load(path.read_text()) or {}
+    base = d.pop("base", None)
+    if base is None:
+        return d
+    merged = _read_preset(str(base), (*seen, name))
+    policy = {**(merged.get("policy") or {}), **(d.pop("policy", None) or {})}
+    return {**merged, **d, "policy": policy}
 
 
 _FLOAT_RE = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -168,7 +169,11 @@ def preset_digest(name: str) -> str | None:
     """A digest of the preset file's contents. A train job's hash names its preset, not what the
     preset says, so a finished run records this digest to tell when the preset changed since."""
     path = preset_path(name)
-    return _digest(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    text = path.read_text()
+    base = re.search(r"^base:\s*(\S+)", text, re.MULTILINE)  # a variant preset changes when its base does
+    return _digest(text + (preset_digest(base.group(1)) or "") if base and base.group(1) != name else text)
 
 
 def stale_presets(jobs: list[Job], root: Path) -> list[Job]:

@@ -1,0 +1,18 @@
+# The cpu recipe, faster: the same networks, data and observation settings as `cpu` (its base), with
+# the training-speed levers measured in docs/benchmarks.md (benchmarks/train_throughput.py):
+# - batch 128 instead of 64: at batch 64 a step is mostly fixed per-op cost on 2 cores (the UNet's
+#   ~1,000 small ops), so twice the samples cost ~1.4x the time. Steps count at this batch: 3,200
+#   steps here are 6,400 of `cpu`'s in samples; the learning rate is scaled by sqrt(2);
+# - bf16 autocast (the convolutions and matmuls; weights, AdamW and the EMA stay float32);
+# - AdamW fused into one kernel; the next batches gathered in a background thread; `last.pt`
+#   written every 100 steps instead of every log step (a resume is exact from any of them).
+# Measured on pick_cube free view, the same samples as the cpu recipe (dev seeds 100000+): pm_dp 88%
+# at batch 128 (cpu: 98%), 78-80% at batch 256 (2.1x the samples/s): fewer, larger steps cost
+# success at this budget. See docs/benchmarks.md#training-throughput.
+base: cpu
+batch_size: 128
+lr: 7.0e-4
+precision: bf16
+fused_adamw: true
+prefetch: true
+last_every: 100
