@@ -13,7 +13,8 @@ window are counted, since a real run pays them. ``baseline`` is the commit's ``s
 with ``git archive``) and its own ``cpu`` preset; each ``--new`` is this tree with a preset and
 ``key=value`` overrides. The rounds alternate baseline / new / baseline / new ..., so a host whose
 speed drifts (this one's does, by a third within an hour) slows all of them alike; the report is
-each variant's median over rounds and its ratio to the baseline of the same policy.
+each variant's median over rounds, its ratio to the baseline of the same policy, and that ratio
+round by round (paired, the steadier figure on a drifting host).
 
 A variant that changes the batch size changes samples per step: samples/s is the figure to
 compare (steps/s is reported beside it).
@@ -149,6 +150,9 @@ def main(argv=None) -> None:
                 "batch_size": recs[0]["batch_size"],
                 "peak_rss_mb": max(x["peak_rss_mb"] for x in recs),
                 "ratio_to_baseline": statistics.median(x["samples_per_s"] for x in recs) / base,
+                # Paired by round (a round's runs follow each other within minutes): robust to a host
+                # whose speed drifts between rounds.
+                "ratio_per_round": [x["samples_per_s"] / b["samples_per_s"] for x, b in zip(recs, by_label["baseline"])],
                 "rounds": recs,
             }
             for label, recs in by_label.items()
