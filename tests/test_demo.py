@@ -45,3 +45,14 @@ def test_plan_covers_every_stage_and_scales_with_the_config():
     assert list(small) == list(big) and len(small) == 7
     assert big["train pm_dp (free views)"] > small["train pm_dp (free views)"]
     assert sum(plan_seconds(DemoConfig()).values()) < 20 * 60  # the default demo is planned under 20 minutes
+
+
+def test_story_shows_an_episode_the_answer_solved():
+    from anyview.demo import story_episode
+
+    def info(successes):
+        return {"videos": ["v"] * 3, "per_episode": [{"success": s} for s in successes]}
+
+    assert story_episode({"pm_dp_free_view": info([False, True, True]), "dp_free_view": info([False, True, False])}) == 2
+    assert story_episode({"pm_dp_free_view": info([False, True, True]), "dp_free_view": info([True, True, True])}) == 1
+    assert story_episode({"pm_dp_free_view": info([False, False, False]), "dp_free_view": info([False] * 3)}) == 0

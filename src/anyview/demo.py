@@ -37,8 +37,9 @@ class DemoConfig:
     preset: str = "cpu_fast"  # both trainings: the cpu recipe at batch 128 in bf16
     # pm_dp: the cpu recipe's 6,400 x 64 samples at batch 128 (88% on the development seeds, 8 min).
     pm_steps: int = 3200
-    # DP: only there to show the problem; a third of the cpu recipe's samples.
-    dp_steps: int = 1200
+    # DP: 90 epochs of the 200 episodes at batch 128, the cpu recipe's samples (5.5 min; 38% from
+    # its own camera on the development seeds, where the cpu recipe's batch 64 gets 76%).
+    dp_steps: int = 2880
     eval_episodes: int = 20
     videos: int = 4
     workers: int = 2
@@ -170,33 +171,45 @@ def _step(run: Path) -> int | None:
     return load_checkpoint(last)["step"] if last.exists() else None
 
 
-def _first_row(sheet: Path, rows: int):
-    """The first episode's strip of a contact sheet (one strip per recorded episode, equal heights)."""
+def _sheet_row(sheet: Path, rows: int, i: int):
+    """Strip ``i`` of a contact sheet (one strip per recorded episode, equal heights)."""
     import matplotlib.image as mpimg
 
     img = mpimg.imread(str(sheet))
-    return img[: img.shape[0] // rows]
+    h = img.shape[0] // rows
+    return img[i * h : (i + 1) * h]
+
+
+def story_episode(infos: dict) -> int:
+    """Which recorded episode the story shows: the first that pm_dp solved and DP did not, else
+    the first pm_dp solved, else the first (a picture of the answer, chosen as such: its caption
+    names the seed, and the rates beside it are over all episodes)."""
+    n = min(len(infos["pm_dp_free_view"]["videos"]), len(infos["dp_free_view"]["videos"]))
+    pm, dp = infos["pm_dp_free_view"]["per_episode"], infos["dp_free_view"]["per_episode"]
+    for want_dp_failure in (True, False):
+        for i in range(n):
+            if pm[i]["success"] and (not want_dp_failure or not dp[i]["success"]):
+                return i
+    return 0
 
 
 def story_picture(out: Path, infos: dict) -> Path:
-    """story.png: the first evaluation episode (one unseen camera and object placement) under the
-    fixed-camera DP and under pm_dp, five frames each with the predicted path drawn."""
+    """story.png: one evaluation episode (one unseen camera and object placement, the same seed)
+    under the fixed-camera DP and under pm_dp, five frames each with the predicted path drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [
-        ("dp_free_view", "DP trained from one fixed camera"),
-        ("pm_dp_free_view", "pm_dp trained from random cameras (ours)"),
-    ]
+    i = story_episode(infos)
+    rows = [("dp_free_view", "DP trained from one fixed camera"), ("pm_dp_free_view", "pm_dp trained from random cameras (ours)")]
     fig, axes = plt.subplots(len(rows), 1, figsize=(10, 4.6))
     for ax, (key, label) in zip(axes, rows):
         info = infos[key]
-        first = info["per_episode"][0]
-        verdict = "success" if first["success"] else "failure"
-        ax.imshow(_first_row(Path(info["contact_sheet"]), len(info["videos"])))
-        ax.set_title(f"{label}: {verdict} (seed {first['seed']}); {info['aggregated']['pc_success']:.0f}% over "
+        ep = info["per_episode"][i]
+        verdict = "success" if ep["success"] else "failure"
+        ax.imshow(_sheet_row(out / f"eval_{key}" / "contact_sheet.png", len(info["videos"]), i))  # where ev() wrote it
+        ax.set_title(f"{label}: {verdict} (seed {ep['seed']}); {info['aggregated']['pc_success']:.0f}% over "
                      f"{info['aggregated']['n_episodes']} unseen cameras", fontsize=9)  # fmt: skip
         ax.axis("off")
     fig.suptitle("The same camera, never seen in training: the problem and the answer", fontsize=11)
@@ -251,6 +264,7 @@ its simulation-only auxiliary loss on the object's position (`policy.aux_object_
 real dataset does not have. Final training losses: pm_dp {_fmt(_final_loss(out / "pm_dp"))}, DP {_fmt(_final_loss(out / "dp"))}.
 
 {f"![the same unseen camera under both policies]({rel(story)})" if story else ""}
+{f"*Episode {story_episode(infos)} of the recorded ones, chosen as the first that pm_dp solved (and DP did not, where there is one).*" if story else ""}
 
 Time: {_minutes(total_s)} in all ({times_md}).
 
