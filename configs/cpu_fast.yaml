@@ -6,9 +6,10 @@
 # - bf16 autocast (the convolutions and matmuls; weights, AdamW and the EMA stay float32);
 # - AdamW fused into one kernel; the next batches gathered in a background thread; `last.pt`
 #   written every 100 steps instead of every log step (a resume is exact from any of them).
-# Measured on pick_cube free view, the same samples as the cpu recipe (dev seeds 100000+): pm_dp 88%
-# at batch 128 (cpu: 98%), 78-80% at batch 256 (2.1x the samples/s): fewer, larger steps cost
-# success at this budget. See docs/benchmarks.md#training-throughput.
+# Measured at the cpu recipe's samples (dev seeds 100000+): pm_dp on free-view pick_cube 88% (cpu:
+# 98%; 78-80% at batch 256), DP from the fixed camera 38% (cpu: 76%): fewer, larger steps cost
+# success at this budget, so this is a faster recipe, not the same one faster.
+# See docs/benchmarks.md#training-throughput.
 base: cpu
 batch_size: 128
 lr: 7.0e-4

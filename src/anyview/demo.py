@@ -37,8 +37,8 @@ class DemoConfig:
     preset: str = "cpu_fast"  # both trainings: the cpu recipe at batch 128 in bf16
     # pm_dp: the cpu recipe's 6,400 x 64 samples at batch 128 (88% on the development seeds, 8 min).
     pm_steps: int = 3200
-    # DP: 90 epochs of the 200 episodes at batch 128, the cpu recipe's samples (5.5 min; 38% from
-    # its own camera on the development seeds, where the cpu recipe's batch 64 gets 76%).
+    # DP: the preset's 90 epochs of the 200 episodes at batch 128 (5.5 min; 38% from its own camera
+    # on the development seeds, where the ladder's 6,400 steps at batch 64 get 76%).
     dp_steps: int = 2880
     eval_episodes: int = 20
     videos: int = 4
