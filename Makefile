@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The main job at laptop scale (about 15 min on 2 cores): viewpoints gallery, then the problem and
+# The main job at laptop scale (about 18 min on 2 cores): viewpoints gallery, then the problem and
 # the answer side by side: DP from one fixed camera and pm_dp from random cameras, evaluated on the
 # same unseen cameras -> outputs/demo/report.md and story.png. Rerunning resumes what is done.
 demo: $(STAMP)

@@ -354,7 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the problem and the answer at laptop scale: DP from one camera vs pm_dp from random cameras, on the same unseen views",
         description="Generate a free-view store and a fixed-camera store of the task, train pm_dp on the first and DP on the "
         "second with the cpu preset, evaluate pm_dp and DP from the same new viewpoints (and DP from its own camera), and "
-        "write OUT/report.md with OUT/story.png. About 15 minutes on 2 cores. Rerunning resumes what is done.",
+        "write OUT/report.md with OUT/story.png. About 18 minutes on 2 cores. Rerunning resumes what is done.",
     )
     from anyview.demo import DemoConfig
 

@@ -29,7 +29,7 @@ EVAL_SEED = 200_000  # report seeds: no recipe was chosen on them (the developme
 
 @dataclass
 class DemoConfig:
-    """What the demo runs; the defaults fit the whole demo in ~15 minutes on 2 cores."""
+    """What the demo runs; the defaults fit the whole demo in ~18 minutes on 2 cores (17.6 measured)."""
 
     task: str = "pick_cube"
     free_episodes: int = 300  # free-view expert episodes for pm_dp (the pm_dp recipe's store)
