@@ -291,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "calib_est (the calibration estimator for `anyview eval --estimator`)")  # fmt: skip
     s.add_argument("--dataset", required=True, help="a .zarr store from `anyview generate`")
     s.add_argument("--out", required=True, help="run folder (created; resumed if it holds checkpoints)")
-    s.add_argument("--preset", default="cpu", help="configs/<preset>.yaml: cpu (default) or paper")
+    s.add_argument("--preset", default="cpu", help="configs/<preset>.yaml: cpu (default), cpu_fast (cpu at batch 128 in bf16: ~2x the samples/s, lower success at the same samples) or paper")
     s.add_argument("--init", help="cal_dp/cal_fp: a trained dp/fp run or checkpoint to start stage 2 from; stage 2 keeps "
                    "its normaliser, so --dataset may be another store of the same task (e.g. episodes stage 1 never saw)")
     s.add_argument("--epochs", type=int, help="epochs of stage 1 (or of the only stage)")
