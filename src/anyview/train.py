@@ -69,10 +69,10 @@ class TrainConfig:
     max_steps: int | None = None  # stop each stage after this many steps (smoke runs)
     val_fraction: float = 0.1
     ema: bool = True
-    checkpoint_every: int = 500  # steps between periodic checkpoints (``last`` every log step too)
+    checkpoint_every: int = 500  # steps between periodic checkpoints step_N.pt
     log_every: int = 20
-    # Steps between writes of checkpoints/last.pt (None: every log step). A resume is exact from
-    # any step; this only sets how many steps a killed run repeats.
+    # Steps between writes of checkpoints/last.pt (None: every log_every steps), and at the last
+    # step. A resume is exact from any step; this only sets how many steps a killed run repeats.
     last_every: int | None = None
     # "bf16": the loss and its backward under CPU/GPU autocast to bfloat16 (weights, optimiser
     # and EMA stay float32; the convolutions and matmuls run in bf16). "fp32": plain float32.
@@ -494,8 +494,8 @@ def train_stage(
                         tb.add_scalar("train/lr", rec["lr"], step)
                     bar.set_postfix(loss=f"{rec['loss']:.4f}")
                     losses = []
-                    if cfg.last_every is None or step % cfg.last_every == 0:
-                        checkpoint(last)
+                if step % (cfg.last_every or cfg.log_every) == 0 or step == total:
+                    checkpoint(last)
                 if step % cfg.checkpoint_every == 0:
                     checkpoint(ckdir / f"step_{step}.pt")
                 if on_step is not None:

@@ -36,22 +36,16 @@ class CropAugment(nn.Module):
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         n, _, h, w = rgb.shape
-        ch, cw = self.crop_h, self.crop_w
         if depth.shape[-2:] != (h, w):
             raise ValueError(f"rgb is {h}x{w} but depth is {tuple(depth.shape[-2:])}")
-        if ch > h or cw > w:
-            raise ValueError(f"crop {ch}x{cw} is larger than the image {h}x{w}")
-        if not self.training:
-            top, left = (h - ch) // 2, (w - cw) // 2
-            return rgb[..., top : top + ch, left : left + cw], depth[..., top : top + ch, left : left + cw]
-        top = torch.randint(0, h - ch + 1, (n,))
-        left = torch.randint(0, w - cw + 1, (n,))
-        return self._gather(rgb, top, left), self._gather(depth, top, left)
+        corners = self.windows(n, h, w)
+        return self.crop_at(rgb, corners), self.crop_at(depth, corners)
 
     def windows(self, n: int, h: int, w: int) -> tuple[torch.Tensor, torch.Tensor] | tuple[int, int]:
         """The crop windows' corners for ``n`` images of ``h`` x ``w``: per-image (top [N],
-        left [N]) drawn as :meth:`crop_channels` draws them in training, the centre (top, left)
-        as two ints in eval."""
+        left [N]) drawn from torch's global RNG in training, the centre (top, left) as two ints
+        in eval. Tensors that must share the windows (rgb and depth, or pm_dp's inputs) are each
+        cropped with :meth:`crop_at` at the same corners."""
         ch, cw = self.crop_h, self.crop_w
         if ch > h or cw > w:
             raise ValueError(f"crop {ch}x{cw} is larger than the image {h}x{w}")
@@ -60,24 +54,10 @@ class CropAugment(nn.Module):
         return torch.randint(0, h - ch + 1, (n,)), torch.randint(0, w - cw + 1, (n,))
 
     def crop_at(self, x: torch.Tensor, corners) -> torch.Tensor:
-        """``x`` [N,C,H,W] cropped at :meth:`windows`' corners (so several tensors share them)."""
+        """``x`` [N,C,H,W] cropped at :meth:`windows`' corners."""
         top, left = corners
         if isinstance(top, int):
             return x[..., top : top + self.crop_h, left : left + self.crop_w]
-        return self._gather(x, top, left)
-
-    def crop_channels(self, x: torch.Tensor) -> torch.Tensor:
-        """One window per image for every channel of ``x`` [N,C,H,W] (e.g. RGB, a per-pixel XYZ
-        map and its validity stacked): the windows of :meth:`forward`, drawn the same way."""
-        n, _, h, w = x.shape
-        ch, cw = self.crop_h, self.crop_w
-        if ch > h or cw > w:
-            raise ValueError(f"crop {ch}x{cw} is larger than the image {h}x{w}")
-        if not self.training:
-            top, left = (h - ch) // 2, (w - cw) // 2
-            return x[..., top : top + ch, left : left + cw]
-        top = torch.randint(0, h - ch + 1, (n,))
-        left = torch.randint(0, w - cw + 1, (n,))
         return self._gather(x, top, left)
 
     def _gather(self, x: torch.Tensor, top: torch.Tensor, left: torch.Tensor) -> torch.Tensor:
