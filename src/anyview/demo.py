@@ -98,6 +98,7 @@ def run_demo(out: str | Path = "outputs/demo", cfg: DemoConfig | None = None, pr
     from anyview.data.generate import generate
     from anyview.data.store import committed_episodes, open_store
     from anyview.evaluation import EvalConfig, evaluate
+    from anyview.evaluation.runner import describe_checkpoint
     from anyview.train import TrainConfig, apply_overrides, load_preset, train
 
     cfg = cfg or DemoConfig()
@@ -137,9 +138,11 @@ def run_demo(out: str | Path = "outputs/demo", cfg: DemoConfig | None = None, pr
     def ev(policy: str, space: str, folder: str):
         path = out / folder
         done = path / "eval_info.json"
-        if done.exists():  # a finished evaluation of this checkpoint and these episodes is kept
+        if done.exists():  # a finished evaluation of this checkpoint, view space and these episodes is kept
             info = json.loads(done.read_text())
-            if info.get("train_step") == _step(runs[policy]) and info["aggregated"]["n_episodes"] == cfg.eval_episodes:
+            same = (info.get("train_step") == describe_checkpoint(str(runs[policy]))["step"] and info.get("view_space") == space
+                    and info.get("seeds") == list(range(EVAL_SEED, EVAL_SEED + cfg.eval_episodes)))  # fmt: skip
+            if same:
                 return info
         ec = EvalConfig(str(runs[policy]), cfg.task, episodes=cfg.eval_episodes, seed=EVAL_SEED, workers=cfg.workers,
                         videos=cfg.videos, view_space=space)  # fmt: skip
@@ -162,13 +165,6 @@ def run_demo(out: str | Path = "outputs/demo", cfg: DemoConfig | None = None, pr
         flush=True,
     )
     return report
-
-
-def _step(run: Path) -> int | None:
-    from anyview.train import load_checkpoint
-
-    last = run / "checkpoints" / "last.pt"
-    return load_checkpoint(last)["step"] if last.exists() else None
 
 
 def _sheet_row(sheet: Path, rows: int, i: int):
@@ -202,7 +198,10 @@ def story_picture(out: Path, infos: dict) -> Path:
     import matplotlib.pyplot as plt
 
     i = story_episode(infos)
-    rows = [("dp_free_view", "DP trained from one fixed camera"), ("pm_dp_free_view", "pm_dp trained from random cameras (ours)")]
+    rows = [
+        ("dp_free_view", "DP trained from one fixed camera"),
+        ("pm_dp_free_view", "pm_dp trained from random cameras (ours)"),
+    ]
     fig, axes = plt.subplots(len(rows), 1, figsize=(10, 4.6))
     for ax, (key, label) in zip(axes, rows):
         info = infos[key]
