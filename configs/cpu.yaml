@@ -3,12 +3,16 @@
 # - 2 observation steps (state and image), not 8: with an 8-step state history the policy
 #   replays the motion in it and ignores its images (the "copycat" failure);
 # - random 56 px crops of the 64 px frames in training (centre crop at test), RGB and depth alike;
-# - a sim-only auxiliary loss: the image features must predict the task objects' positions in the
-#   camera frame (policy.aux_object_weight; every object, policy.aux_objects: all; off, with a
-#   note, for stores without object poses and for policies without the head: bct, act). One fixed camera, pick_cube, 200 episodes, 6,400 steps:
-#   46% without it, 76% with it (50 episodes each, same seeds). pm_dp's head predicts the object
-#   in the robot base frame instead (policy.aux_object_frame: auto): from free views, 300
-#   episodes, 6% without it, 98% with it (docs/results/point_maps).
+# - an auxiliary loss from the demonstrations alone (policy.aux_demo_weight): the image features
+#   must predict the commanded tool point at the next gripper event (the grasp point before a
+#   grasp; anyview.data.demo_targets), in the camera frame for DP, in the robot base frame for
+#   pm_dp. Every store has that label, real recordings and LeRobot imports too; off, with a
+#   note, for policies without the head (bct, act). pm_dp from free views, pick_cube, 300
+#   episodes: 6% without any head (docs/results/labels).
+# - the simulator-only object head (policy.aux_object_weight: the objects' true positions from
+#   data/object_state) is off: no real dataset has that label. It took one fixed camera's DP
+#   on pick_cube from 46% to 76% and pm_dp from 6% to 98% (docs/results/point_maps); a run that
+#   turns it on records train_labels "sim_object_pose" in its eval_info.json.
 # 90 epochs are 5,760 steps on 200 fixed-camera pick_cube episodes (64 steps per epoch); Cal. DP's stage 2
 # gets 20 more epochs. Longer is better but not laptop-sized: epochs=200 (12,800 steps, 55 min on
 # one thread) takes the fixed-camera rung from 76% to 92% (docs/results/ladder).
@@ -30,7 +34,7 @@ policy:
   n_obs: 2
   n_obs_images: 2
   crop: 56
-  aux_object_weight: 1.0
+  aux_demo_weight: 1.0
   horizon: 8
   num_train_timesteps: 100
   num_inference_steps: 10

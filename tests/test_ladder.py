@@ -262,16 +262,24 @@ def test_preset_aux_loss_is_off_where_it_cannot_apply(small_store, capsys):
     from anyview.train import TrainConfig, _aux_for, apply_overrides, load_preset
 
     cfg = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), []))
-    assert cfg.policy.aux_object_weight > 0  # the recipe
-    assert _aux_for(cfg, "dp", small_store).policy.aux_object_weight == cfg.policy.aux_object_weight
-    assert _aux_for(cfg, "bct", small_store).policy.aux_object_weight == 0.0
-    assert _aux_for(cfg, "pm_dp", small_store).policy.aux_object_weight == cfg.policy.aux_object_weight
-    assert _aux_for(cfg, "dp3", small_store).policy.aux_object_weight == cfg.policy.aux_object_weight
+    assert cfg.policy.aux_demo_weight > 0 and cfg.policy.aux_object_weight == 0  # the recipe: no sim-only label
+    for name in ("dp", "pm_dp", "dp3", "cal_dp"):
+        got = _aux_for(cfg, name, small_store).policy
+        assert got.aux_demo_weight == cfg.policy.aux_demo_weight and got.aux_demo_dim == 3, name
+    assert _aux_for(cfg, "bct", small_store).policy.aux_demo_weight == 0.0
     state_only = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["policy.encoder=none"]))
-    assert _aux_for(state_only, "dp", small_store).policy.aux_object_weight == 0.0
-    assert capsys.readouterr().out.count("note: policy.aux_object_weight") == 2
-    with pytest.raises(BadConfigError, match=">= 0"):
-        _aux_for(TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["policy.aux_object_weight=-1"])), "dp", small_store)
+    assert _aux_for(state_only, "dp", small_store).policy.aux_demo_weight == 0.0
+    assert capsys.readouterr().out.count("note: policy.aux_demo_weight") == 2
+    two = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["policy.aux_demo_target=next_event+ahead16"]))
+    assert _aux_for(two, "pm_dp", small_store).policy.aux_demo_dim == 6
+    # The sim-only head, asked for by name, applies where the store has object poses, as before.
+    sim = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), ["policy.aux_object_weight=1"]))
+    assert _aux_for(sim, "dp", small_store).policy.aux_object_weight == 1.0
+    assert _aux_for(sim, "bct", small_store).policy.aux_object_weight == 0.0
+    for bad, match in (("policy.aux_object_weight=-1", ">= 0"), ("policy.aux_demo_weight=-1", ">= 0"),
+                       ("policy.aux_demo_target=grasp", "unknown component"), ("policy.aux_demo_target=end+end", "twice")):  # fmt: skip
+        with pytest.raises(BadConfigError, match=match):
+            _aux_for(TrainConfig.from_dict(apply_overrides(load_preset("cpu"), [bad])), "dp", small_store)
 
 
 def test_aux_objects_all_predicts_every_task_object_and_first_only_the_first(tmp_path):
@@ -296,7 +304,7 @@ def test_aux_objects_all_predicts_every_task_object_and_first_only_the_first(tmp
         np.testing.assert_allclose(item["object_base"][3 * k : 3 * k + 3].numpy() / 10.0, p, atol=1e-6)
         np.testing.assert_allclose(item["object_cam"][3 * k : 3 * k + 3].numpy() / 10.0, ext[:3, :3] @ p + ext[:3, 3], atol=1e-5)
     small = ["max_steps=2", "batch_size=8", "threads=1", "policy.image_size=32", "policy.crop=28", "policy.down_dims=[16,32]",
-             "policy.encoder_dim=32", "policy.horizon=4"]  # fmt: skip
+             "policy.encoder_dim=32", "policy.horizon=4", "policy.aux_object_weight=1"]  # fmt: skip
     dims = {}
     for which in ("all", "first"):
         cfg = TrainConfig.from_dict(apply_overrides(load_preset("cpu"), [*small, f"policy.aux_objects={which}"]))

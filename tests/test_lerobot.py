@@ -253,6 +253,13 @@ def test_round_trip_gives_the_store_back(exported, store, tmp_path):
         assert b[key].dtype == a[key].dtype, key
         np.testing.assert_array_equal(b[key][:], a[key][:], err_msg=key)
     assert {k: v for k, v in b.attrs.items() if k != "lerobot_source"} == dict(a.attrs)
+    # The demonstrations' auxiliary target (issue 33) is derived from what came back, identically.
+    from anyview.data.dataset import FreeViewDataset
+
+    spec = "next_event+ahead8"
+    da, db = FreeViewDataset(store, n_obs=2, demo_target=spec), FreeViewDataset(back, n_obs=2, demo_target=spec)
+    np.testing.assert_array_equal(da.demo_base, db.demo_base)
+    np.testing.assert_array_equal(da.demo_cam, db.demo_cam)
     # RGB comes back through the codec (AV1, yuv420p, crf 30 as LeRobot): ~33 dB on these 32 px frames.
     p = psnr(b["data/rgb"][:], a["data/rgb"][:])
     assert p > 30 and p == pytest.approx(summary["psnr_db"][CAM], abs=1e-6)

@@ -564,6 +564,7 @@ def _datasets(
     ds = FreeViewDataset(
         dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical, privileged=p.privileged,
         object_target=_object_heads(p), drop_idle=cfg.drop_idle_frames, normalizer=normalizer,
+        demo_target=p.aux_demo_target if p.aux_demo_weight > 0 else None,
     )
     if ds.rgb.shape[1] != p.image_size:
         raise BadConfigError(f"{dataset} has {ds.rgb.shape[1]} px images; the policy expects image_size={p.image_size}")
@@ -580,10 +581,29 @@ AUX_POLICIES = ("dp", "cal_dp", "fp", "cal_fp", "pm_dp", "dp3")  # the policies 
 
 
 def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainConfig:
-    """The cpu preset's auxiliary object loss where it applies: off, with a note, for policies
-    without the head and for stores without the simulator's object poses (real recordings)."""
+    """The auxiliary heads where they apply. The cpu preset's head on the demonstrations' target
+    (policy.aux_demo_weight) is off, with a note, for policies without an image head; the
+    sim-only object head (policy.aux_object_weight) also for stores without the simulator's
+    object poses (real recordings)."""
+    from anyview.data.demo_targets import target_dim
     from anyview.data.store import has_object_state, open_store
 
+    dw = cfg.policy.aux_demo_weight
+    if dw < 0:
+        raise BadConfigError(f"policy.aux_demo_weight must be >= 0, got {dw}")
+    if dw > 0:
+        dim = target_dim(cfg.policy.aux_demo_target)  # checks the spec before anything is read
+        why = None
+        if policy_name not in AUX_POLICIES:
+            why = f"it applies to {', '.join(AUX_POLICIES)}, not {policy_name}"
+        elif cfg.policy.encoder == "none":
+            why = "the policy has no image encoder (encoder=none)"
+        if why is not None:
+            if D.is_main():
+                print(f"note: policy.aux_demo_weight={dw:g} is off for this run: {why}", flush=True)
+            cfg = replace(cfg, policy=replace(cfg.policy, aux_demo_weight=0.0))
+        else:
+            cfg = replace(cfg, policy=replace(cfg.policy, aux_demo_dim=dim))
     w = cfg.policy.aux_object_weight
     if w < 0:
         raise BadConfigError(f"policy.aux_object_weight must be >= 0, got {w}")
@@ -602,7 +622,12 @@ def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainCo
     elif cfg.policy.encoder == "none":
         why = "the policy has no image encoder (encoder=none)"
     elif not has_object_state(open_store(dataset, check_values=False)):
-        why = f"{dataset} has no simulator object poses (data/object_state; a real recording or an older store)"
+        # Asked for by name (no preset sets it): a refusal, not a quiet fallback.
+        raise BadConfigError(
+            f"policy.aux_object_weight={w:g} is the simulator-only object head, and {dataset} has no "
+            "simulator object poses (data/object_state; a real recording or an older store): leave it at 0; "
+            "the demonstrations' head (policy.aux_demo_weight) needs no simulator label"
+        )
     if why is None:
         return cfg
     if D.is_main():

@@ -73,7 +73,7 @@ class Scale:
     estimator_seed: int = 1000
 
 
-BASE_AUX = "policy.aux_object_frame=base"
+BASE_AUX = "policy.aux_demo_frame=base"
 
 SCALES = {
     # 300 episodes (the paper's Table 2 count; from free views 300 is what pm_dp needed on pick_cube,
@@ -81,10 +81,11 @@ SCALES = {
     # ladder's budget: the preset's 90 epochs would be ~10k steps on pick_cube and ~3x that on the
     # long-horizon tasks), Cal. DP's stage 2 at 2,000; about 30 + 12 minutes on one core each.
     # ACT and DP3 train 4-6x slower per sample (docs/benchmarks.md), so they stop at 1,600 steps.
-    # DP / FP and their calibration twins predict the objects in the robot's base frame in their
-    # auxiliary head (the preset's `auto` is the camera frame): from free views that took DP from
-    # 6% to 24% on pick_cube and 10% to 36% on arrange_bottle (docs/results/table2_cpu/probes). An
-    # explicit override, not a preset change, so that the jobs' hashes (and cached runs) change.
+    # DP / FP and their calibration twins predict their auxiliary target (the demonstrations' one
+    # since issue 33) in the robot's base frame (the preset's `auto` is the camera frame): with the
+    # sim-only object head that took DP from 6% to 24% on pick_cube and 10% to 36% on
+    # arrange_bottle from free views (docs/results/table2_cpu/probes). An explicit override, not a
+    # preset change, so that the jobs' hashes (and cached runs) change.
     "cpu": Scale(
         "cpu",
         "cpu",

@@ -111,11 +111,15 @@ class FreeViewDataset(torch.utils.data.Dataset):
         privileged: bool = False,
         object_target: bool = False,
         drop_idle: bool = False,
+        demo_target: str | None = None,
     ):
         """``drop_idle``: leave out every frame whose action repeats the previous one exactly (the
         expert holding still while the arm settles), as if the episode went on without the wait.
         A policy trained on the waits sees the same still scene for several steps with the same
-        target, cannot tell how long it has waited, and may hold still for good."""
+        target, cannot tell how long it has waited, and may hold still for good.
+        ``demo_target``: a spec of :mod:`anyview.data.demo_targets`; each sample then carries
+        ``demo_base`` and ``demo_cam`` (its newest frame's target, decimetres), computed over the
+        whole episodes before any frame is dropped, from the actions alone."""
         root = open_store(path)
         if task is not None and root.attrs.get("task") != task:
             raise BadConfigError(f"{path} holds task {root.attrs.get('task')!r}, not {task!r}")
@@ -162,6 +166,17 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.ep_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         self.ep_end = self.ep_start + lengths
         self.frame_episode = np.repeat(np.arange(len(episodes)), lengths)
+        self.demo_cam = self.demo_base = None
+        if demo_target is not None:
+            from anyview.data.demo_targets import demo_targets
+
+            # Over the whole store (the gripper threshold is the store's), then this subset's rows.
+            pts = demo_targets(np.asarray(root["data/action"][:]), ends, demo_target)[sel]
+            pts = pts.reshape(len(pts), -1, 3)
+            ext = np.asarray(root["meta/extrinsics"][:], np.float64)[episodes][self.frame_episode]  # [N,4,4]
+            cam = np.einsum("nij,nkj->nki", ext[:, :3, :3], pts) + ext[:, None, :3, 3]
+            self.demo_cam = (10.0 * cam).reshape(len(pts), -1).astype(np.float32)
+            self.demo_base = (10.0 * pts).reshape(len(pts), -1).astype(np.float32)
         self.object_cam = self.object_base = None
         if object_target:
             # Every task object's position (object_state holds position + quaternion per object) in
@@ -206,6 +221,9 @@ class FreeViewDataset(torch.utils.data.Dataset):
         if self.object_cam is not None:
             out["object_cam"] = torch.from_numpy(self.object_cam[obs[:, -1]])
             out["object_base"] = torch.from_numpy(self.object_base[obs[:, -1]])
+        if self.demo_cam is not None:
+            out["demo_cam"] = torch.from_numpy(self.demo_cam[obs[:, -1]])
+            out["demo_base"] = torch.from_numpy(self.demo_base[obs[:, -1]])
         if self.canonical:
             out["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 1, 4, 2, 3)))
             out["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, :, None] / 1000.0)
@@ -224,6 +242,9 @@ class FreeViewDataset(torch.utils.data.Dataset):
         if self.object_cam is not None:  # the newest frame's (auxiliary target, sim only)
             item["object_cam"] = torch.from_numpy(self.object_cam[obs[-1]])
             item["object_base"] = torch.from_numpy(self.object_base[obs[-1]])
+        if self.demo_cam is not None:  # the newest frame's (auxiliary target from the demonstrations)
+            item["demo_cam"] = torch.from_numpy(self.demo_cam[obs[-1]])
+            item["demo_base"] = torch.from_numpy(self.demo_base[obs[-1]])
         if self.canonical:
             item["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 3, 1, 2)))
             item["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, None] / 1000.0)

@@ -24,6 +24,8 @@ store they are also unseen viewpoints), with fixed sampling noise:
   through the calibration onto the table plane (what Cal. DP's ``cal_input=lifted`` twin is
   given): whether the calibration, in either form, tells where the cube is better than the
   image features alone.
+- **demo head**: for a policy with the demonstrations' auxiliary head (``aux_demo_weight``),
+  that head's error on its own target against predicting the target's mean.
 - **twin**: for a Cal. DP with the twin's object head (``cal_aux_weight``), that head's error on
   the objects' base-frame positions, with the true and with another episode's calibration.
 """
@@ -137,6 +139,33 @@ def grasp_probe(policy, ds, seed: int = 0) -> dict:
 
 
 @torch.no_grad()
+def demo_head_probe(policy, ds, batch: int = 64) -> dict:
+    """The demonstrations' head (``policy.aux_demo_weight``) on held-out windows: its error (cm)
+    on its own target, against predicting the targets' mean (a head that cannot beat the mean
+    does not localise what the demonstration goes to), as the policy sees the images at test
+    (eval mode: the centre crop)."""
+    head = getattr(policy, "demo_head", None)
+    if head is None or ds.demo_base is None:
+        return {}
+    key = policy.demo_key
+    was = policy.training
+    policy.eval()
+    preds, targets = [], []
+    for i in range(0, len(ds), batch):
+        b = ds.batch(np.arange(i, min(i + batch, len(ds))))
+        obs = policy._inputs(dict(b, state=policy.normalizer.unnormalize("state", b["state"])), False, None)
+        obs = dict(obs, state=policy.normalizer.normalize("state", obs["state"].float()))
+        preds.append(head(policy.obs_encoder.encode(obs)[1]).numpy())
+        targets.append(b[key].numpy())
+    policy.train(was)
+    pred, target = (np.concatenate(x).reshape(len(ds), -1, 3) / 10.0 for x in (preds, targets))  # decimetres -> m
+    err = np.linalg.norm(pred - target, axis=-1).mean(1) * 100
+    spread = np.linalg.norm(target - target.mean(0), axis=-1).mean(1) * 100
+    return {"demo_head_target": policy.config.aux_demo_target, "demo_head_frame": key.split("_")[1],
+            "demo_head_err_cm": float(err.mean()), "demo_head_mean_baseline_cm": float(spread.mean())}  # fmt: skip
+
+
+@torch.no_grad()
 def twin_probe(policy, ds, seed: int = 0, batch: int = 64) -> dict:
     """Cal. DP's twin object head on the objects' base-frame positions (mm, mean over objects):
     true calibration, another episode's, and predicting the mean."""
@@ -225,11 +254,13 @@ def probe(checkpoint: str | Path, seed: int = 0, dataset: str | Path | None = No
     store = dataset or meta["dataset"]
     kw = {"privileged": True} if getattr(pc, "privileged", False) else {}
     twin = getattr(policy, "cal_aux_head", None) is not None
+    demo = pc.aux_demo_target if getattr(policy, "demo_head", None) is not None else None
     ds = FreeViewDataset(store, episodes=val, n_obs=pc.n_obs, horizon=pc.horizon, normalizer=policy.normalizer,
-                         object_target=twin, **kw)  # fmt: skip
+                         object_target=twin, demo_target=demo, **kw)  # fmt: skip
     out = {"checkpoint": str(checkpoint), "policy": pc.policy, "dataset": str(store), "val_episodes": len(val), "seed": seed}
     out.update(swap_probe(policy, ds, seed))
     out.update(grasp_probe(policy, ds, seed))
+    out.update(demo_head_probe(policy, ds))
     if twin:
         out.update(twin_probe(policy, ds, seed))
     if getattr(policy.obs_encoder, "rgbd_encoder", None) is not None:

@@ -64,8 +64,11 @@ def _describe(cfg: EvalConfig) -> dict:
     if cfg.checkpoint is None:
         raise BadConfigError("evaluate what? pass --checkpoint (a run or .pt, expert, random) or --server ws://HOST:PORT")
     if cfg.checkpoint in REFERENCE_AGENTS:
+        from anyview.policies.base import train_labels
+
         return {"policy": cfg.checkpoint, "n_obs": 2, "horizon": 8 if cfg.checkpoint == "random" else 1,
-                "image_size": cfg.image_size or 64, "data": {}, "checkpoint_file": None}  # fmt: skip
+                "image_size": cfg.image_size or 64, "data": {}, "checkpoint_file": None,
+                "train_labels": train_labels(cfg.checkpoint, {})}  # fmt: skip
     return describe_checkpoint(cfg.checkpoint)
 
 
@@ -74,12 +77,14 @@ def describe_checkpoint(checkpoint: str) -> dict:
     `anyview serve` reports the same in its hello)."""
     from anyview.train import load_checkpoint
 
+    from anyview.policies.base import train_labels
+
     ck = load_checkpoint(checkpoint)
     pc = ck.get("policy_config") or {}
     return {"policy": pc.get("policy"), "n_obs": pc.get("n_obs", 8), "horizon": pc.get("horizon", 8),
             "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
             "background_removal": pc.get("background_removal", "none"),
-            "privileged": bool(pc.get("privileged", False))}  # fmt: skip
+            "privileged": bool(pc.get("privileged", False)), "train_labels": train_labels(pc.get("policy"), pc)}  # fmt: skip
 
 
 def describe_server(url: str, token_file: str | None = None) -> dict:
@@ -95,6 +100,7 @@ def describe_server(url: str, token_file: str | None = None) -> dict:
     return {"policy": h["policy"], "n_obs": h["n_obs"], "horizon": h["horizon"], "image_size": h["image_size"],
             "data": data, "step": h.get("train_step"), "background_removal": h.get("background_removal", "none"),
             "privileged": bool(h.get("privileged")), "checkpoint_file": h.get("checkpoint"),
+            "train_labels": h.get("train_labels"),  # None: a server older than the field
             "estimated_available": bool(h["calibration"]["estimated"])}  # fmt: skip
 
 
@@ -285,6 +291,9 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
             videos.append(str(write_episode_video(recorded[i], rows[i], out / "videos" / f"episode_{i:03d}.mp4")))
         sheet = str(contact_sheet([(recorded[i], rows[i]) for i in sorted(recorded)], out / "contact_sheet.png"))
     info = {
+        # What the policy's training read beyond the demonstrations (policies.base.train_labels):
+        # "demonstrations" (images, depth, states, actions, calibration only) or a sim-only label.
+        "train_labels": desc.get("train_labels"),
         "task": cfg.task,
         "checkpoint": str(cfg.checkpoint) if cfg.server is None else desc.get("checkpoint_file"),
         "server": cfg.server,  # None: evaluated in-process

@@ -113,10 +113,22 @@ class PolicyConfig:
     # workspace+colour: pixels whose RGB (0-255) lies inside [lo, hi] on every channel are removed.
     bg_colour_lo: list[int] | None = None
     bg_colour_hi: list[int] | None = None
-    # Sim-only auxiliary loss (0 = off): a linear head on the newest image's features predicts the
-    # task objects' positions in the camera frame (from data/object_state and the frame's
-    # extrinsics), its MSE weighted by this beside the action loss. It asks the image encoder to
-    # localise the object, which the action loss alone may leave to the state history.
+    # The auxiliary head from the demonstrations alone (0 = off; the cpu preset's 1.0): a linear
+    # head on the newest image's features predicts where the demonstration goes next
+    # (anyview.data.demo_targets: by default the commanded tool point at the next gripper event,
+    # i.e. the grasp point before a grasp), its MSE weighted by this beside the action loss. It
+    # asks the image encoder to localise the object, which the action loss alone leaves to the
+    # state history (pm_dp on free-view pick_cube: 6% without any head). Every store has these
+    # labels, simulated or imported; eval_info.json's train_labels stays "demonstrations".
+    aux_demo_weight: float = 0.0
+    # Its target, components joined by '+': next_event | end | ahead<N> (3 values each).
+    aux_demo_target: str = "next_event"
+    # Its frame: camera, base or auto (base for pm_dp, else camera), as aux_object_frame.
+    aux_demo_frame: str = "auto"
+    aux_demo_dim: int = 3  # 3 x components; `anyview train` sets it from aux_demo_target
+    # SIM-ONLY auxiliary loss (0 = off, the default): the same kind of head predicts the task
+    # objects' positions in the camera frame (from data/object_state, which only the simulator
+    # has, and the frame's extrinsics). A run with it records train_labels "sim_object_pose".
     aux_object_weight: float = 0.0
     # The frame that head predicts in: camera (what the image itself shows), base (the robot base
     # frame: what the actions need; from free views an image-frame encoder must infer the camera
@@ -148,13 +160,28 @@ class PolicyConfig:
         return cls(**d)
 
 
-def aux_target_key(config: PolicyConfig, auto: str) -> str:
-    """The batch key the auxiliary object head is trained on (``object_cam`` or ``object_base``),
-    for ``policy.aux_object_frame``; ``auto``: the frame the policy's features live in."""
-    frame = config.aux_object_frame
+def aux_target_key(config: PolicyConfig, auto: str, kind: str = "object") -> str:
+    """The batch key an auxiliary head is trained on: ``object_cam`` / ``object_base`` (the
+    sim-only object head, ``policy.aux_object_frame``) or ``demo_cam`` / ``demo_base`` (the
+    demonstrations' head, ``policy.aux_demo_frame``); ``auto``: the frame the policy's features
+    live in."""
+    frame = getattr(config, f"aux_{kind}_frame")
     if frame not in ("auto", "camera", "base"):
-        raise BadConfigError(f"policy.aux_object_frame must be auto, camera or base, got {frame!r}")
-    return "object_cam" if (auto if frame == "auto" else frame) == "camera" else "object_base"
+        raise BadConfigError(f"policy.aux_{kind}_frame must be auto, camera or base, got {frame!r}")
+    return f"{kind}_cam" if (auto if frame == "auto" else frame) == "camera" else f"{kind}_base"
+
+
+def train_labels(policy_name: str | None, config: dict) -> str:
+    """What a trained policy read beyond the demonstrations (eval_info.json's ``train_labels``):
+    ``demonstrations`` when training read only the store's images, depth, states, actions and
+    calibration; otherwise the sim-only label it used."""
+    if policy_name in ("expert", "random"):
+        return "none" if policy_name == "random" else "sim_state"
+    if str(policy_name or "").startswith("stn_"):
+        return "sim_canonical_view"  # the STN baselines' target: frames from a fixed simulated camera
+    if config.get("privileged") or config.get("aux_object_weight", 0) > 0 or config.get("cal_aux_weight", 0) > 0:
+        return "sim_object_pose"
+    return "demonstrations"
 
 
 class Policy(nn.Module, abc.ABC):

@@ -51,6 +51,7 @@ class ServedPolicy:
             "n_obs": self.n_obs, "horizon": self.horizon, "n_action_steps": self.n_action_steps,
             "image_size": self.spec.image_size, "observations": self.spec.describe(),
             "privileged": bool(self.spec.object_state_dim), "background_removal": d.get("background_removal", "none"),
+            "train_labels": d.get("train_labels"),
             "calibration": {"required": True, "estimated": self.estimator is not None},
             "action": {"shape": [self.horizon, 9], "frame": "robot base", "layout": "x y z qw qx qy qz g_left g_right (absolute targets)"},
             "fps": data.get("fps", 10), "device": self.device,  # the control rate it was trained at

@@ -161,7 +161,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         super().__init__(config, normalizer)
         self.cal_lift_proj: nn.Linear | None = None
         self.cal_backbone: nn.Module | None = None  # cal_lift_encoder=copy: the twin's own encoder
-        self.cal_lift_aux: nn.Linear | None = None  # ... and its base-frame object head
+        self.cal_lift_aux: nn.Linear | None = None  # ... and its base-frame object head (sim-only)
+        self.cal_lift_demo: nn.Linear | None = None  # ... and its demonstrations' head
         self._lifted_last: Tensor | None = None  # the lifted keypoints of the latest training forward
         if lift is not None:
             lo, hi, self.lift_plane_z, self.lift_clip = lift
@@ -177,6 +178,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
                     # The preset's sim-only object loss, on the copy's own keypoints: pm_dp's base-frame
                     # head (6% -> 98% on pick_cube) is what teaches attention to sit on the object.
                     self.cal_lift_aux = nn.Linear(n_kp * 3, config.aux_object_dim)
+                if config.aux_demo_weight > 0:  # ... and the demonstrations' head, the same way
+                    self.cal_lift_demo = nn.Linear(n_kp * 3, config.aux_demo_dim)
         self.cal_decoder = copy.deepcopy(self.unet.decoder_modules)
         self.cal_gates: nn.ModuleList | None = None
         if config.cal_fusion == "zero_gate":
@@ -207,7 +210,9 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             "cal_lift_proj.",
             "cal_backbone.",
             "cal_lift_aux.",
+            "cal_lift_demo.",
             "aux_head.",
+            "demo_head.",
         )
         missing = [k for k in result.missing_keys if not k.startswith(own)]
         if missing or result.unexpected_keys:
@@ -230,6 +235,8 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
             mods.append(self.cal_backbone)
         if self.cal_lift_aux is not None:
             mods.append(self.cal_lift_aux)
+        if self.cal_lift_demo is not None:
+            mods.append(self.cal_lift_demo)
         if self.cal_aux_head is not None:
             mods.append(self.cal_aux_head)
         return mods
@@ -317,7 +324,7 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
         levels = self._twin_levels(context, t, cache)
         if self.cal_aux_head is not None and self.training:
             self._twin_last = levels[-1]  # read by compute_loss; the diffusion loss calls _net once
-        if self.cal_lift_aux is not None and self.training:
+        if (self.cal_lift_aux is not None or self.cal_lift_demo is not None) and self.training:
             self._lifted_last = context[1]
         if self.cal_gates is not None:
             levels = [gate(level) for gate, level in zip(self.cal_gates, levels)]
@@ -338,11 +345,14 @@ class CalibrationDiffusionPolicy(DiffusionPolicy):
     def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         self._twin_last = self._lifted_last = None
         loss = super().compute_loss(batch, generator)
-        if self.cal_lift_aux is not None and self._lifted_last is not None:
+        if self._lifted_last is not None:
             newest = self._lifted_last.view(self._lifted_last.shape[0], self.obs_encoder.n_images, -1)[:, -1]
-            pred = self.cal_lift_aux(newest)
-            target = batch["object_base"][:, : pred.shape[1]].float()
-            loss = loss + self.config.aux_object_weight * F.mse_loss(pred, target)
+            if self.cal_lift_aux is not None:
+                pred = self.cal_lift_aux(newest)
+                target = batch["object_base"][:, : pred.shape[1]].float()
+                loss = loss + self.config.aux_object_weight * F.mse_loss(pred, target)
+            if self.cal_lift_demo is not None:
+                loss = loss + self.config.aux_demo_weight * F.mse_loss(self.cal_lift_demo(newest), batch["demo_base"].float())
             self._lifted_last = None
         if self.cal_aux_head is not None and self._twin_last is not None:
             pred = self.cal_aux_head(self._twin_last.mean(-1))  # [B, C, T] -> [B, C]: over the horizon

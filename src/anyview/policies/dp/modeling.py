@@ -84,6 +84,14 @@ class DiffusionPolicy(Policy):
             if dim is None:
                 raise BadConfigError("policy.aux_object_weight needs an image encoder (not encoder=none)")
             self.aux_head = nn.Linear(dim, config.aux_object_dim)
+        # The same kind of head on the demonstrations' own target (anyview.data.demo_targets).
+        self.demo_head: nn.Linear | None = None
+        self.demo_key = aux_target_key(config, self.AUX_AUTO_FRAME, "demo")
+        if config.aux_demo_weight > 0:
+            dim = getattr(self.obs_encoder, "image_feature_dim", None)
+            if dim is None:
+                raise BadConfigError("policy.aux_demo_weight needs an image encoder (not encoder=none)")
+            self.demo_head = nn.Linear(dim, config.aux_demo_dim)
 
     # --- hooks the calibration and point-map variants override ---------------------------------
 
@@ -113,7 +121,7 @@ class DiffusionPolicy(Policy):
     def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         """``generator`` (optional) fixes noise and timesteps, e.g. to overfit one batch in tests."""
         batch = self._inputs(batch, True, generator)
-        if self.aux_head is not None:
+        if self.aux_head is not None or self.demo_head is not None:
             cond, image_features = self.obs_encoder.encode(batch)
         else:
             cond = self.obs_encoder(batch)
@@ -124,6 +132,9 @@ class DiffusionPolicy(Policy):
             pred = self.aux_head(image_features)
             target = batch[self.aux_key][:, : pred.shape[1]].float()  # aux_objects=first: the first object's xyz
             loss = loss + self.config.aux_object_weight * F.mse_loss(pred, target)
+        if self.demo_head is not None:  # where the demonstration goes next, from the images
+            pred = self.demo_head(image_features)
+            loss = loss + self.config.aux_demo_weight * F.mse_loss(pred, batch[self.demo_key].float())
         return loss
 
     @torch.no_grad()

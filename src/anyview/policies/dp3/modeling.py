@@ -183,6 +183,9 @@ class DP3Policy(Policy):
         # task objects. The cloud is in the base frame, so auto means base, as for pm_dp.
         self.aux_key = aux_target_key(c, "base")
         self.aux_head = nn.Linear(self.point_encoder.out_dim, c.aux_object_dim) if c.aux_object_weight > 0 else None
+        # The demonstrations' head (policy.aux_demo_weight, anyview.data.demo_targets), the same way.
+        self.demo_key = aux_target_key(c, "base", "demo")
+        self.demo_head = nn.Linear(self.point_encoder.out_dim, c.aux_demo_dim) if c.aux_demo_weight > 0 else None
 
     def point_clouds(self, batch: dict[str, Tensor]) -> Tensor:
         """The sampled base-frame clouds [B, n_images, dp3_n_points, 3] of the newest frames."""
@@ -226,6 +229,8 @@ class DP3Policy(Policy):
         if self.aux_head is not None:
             pred = self.aux_head(newest)
             loss = loss + self.config.aux_object_weight * F.mse_loss(pred, batch[self.aux_key][:, : pred.shape[1]].float())
+        if self.demo_head is not None:
+            loss = loss + self.config.aux_demo_weight * F.mse_loss(self.demo_head(newest), batch[self.demo_key].float())
         return loss
 
     @torch.no_grad()

@@ -1,0 +1,98 @@
+"""Auxiliary targets read from the demonstrations alone: where the task is, without the simulator.
+
+The sim-only auxiliary head (``policy.aux_object_weight``) asks the image features to say where
+the task objects are, from ``data/object_state``, which no real recording has. The demonstrations
+themselves point at the objects: where the expert closes the gripper is where the object was, and
+where the tool point goes next is where the task is. Every store has the commanded tool point
+(``data/action[:, :3]``, robot base frame) and the fingers' commanded opening
+(``data/action[:, 7:9]``), simulated or imported, so these targets exist for any store.
+
+A target spec joins components with ``+``; each gives 3 values (a base-frame point, metres) per
+frame t of an episode:
+
+- ``next_event``: the commanded tool point at the next gripper event at or after t (the fingers'
+  command crossing from open to closed or back); after an episode's last event, and in an
+  episode without events, its last commanded tool point (the end pose). Before a grasp this is
+  the grasp point (the object); after it, where the object is taken.
+- ``end``: the episode's last commanded tool point.
+- ``ahead<N>`` (e.g. ``ahead16``): the commanded tool point N steps after t, clipped to the
+  episode's last frame.
+
+The gripper's open/closed threshold is the midpoint of the commanded opening's range over the
+whole store (so it is the same for every subset of its episodes, and for a store exported and
+re-imported); a store whose commanded opening never changes by 1 mm has no events.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from anyview.errors import BadConfigError
+
+COMPONENTS = ("next_event", "end", "ahead<N>")
+_AHEAD = re.compile(r"ahead([1-9][0-9]*)$")
+MIN_GRIPPER_RANGE = 1e-3  # metres of commanded opening: below this, the gripper never moved
+
+
+def parse_spec(spec: str) -> list[str]:
+    """The components of a target spec (``next_event+ahead16``), checked."""
+    parts = [p.strip() for p in str(spec).split("+")]
+    if not parts or any(not p for p in parts):
+        raise BadConfigError(f"policy.aux_demo_target {spec!r}: join components with '+', from {', '.join(COMPONENTS)}")
+    for p in parts:
+        if p not in ("next_event", "end") and not _AHEAD.match(p):
+            raise BadConfigError(f"policy.aux_demo_target: unknown component {p!r}; choose from {', '.join(COMPONENTS)}")
+    if len(set(parts)) != len(parts):
+        raise BadConfigError(f"policy.aux_demo_target {spec!r} names a component twice")
+    return parts
+
+
+def target_dim(spec: str) -> int:
+    """Values per frame: 3 per component."""
+    return 3 * len(parse_spec(spec))
+
+
+def gripper_closed(action: np.ndarray) -> np.ndarray | None:
+    """Per frame, whether the fingers are commanded closed; None when the store's commanded
+    opening never changes (no events can be read)."""
+    width = np.abs(np.asarray(action[:, 7], np.float64) - np.asarray(action[:, 8], np.float64))
+    if len(width) == 0 or not np.isfinite(width).all() or width.max() - width.min() < MIN_GRIPPER_RANGE:
+        return None
+    return width < 0.5 * (width.max() + width.min())
+
+
+def gripper_events(closed: np.ndarray | None, start: int, end: int) -> np.ndarray:
+    """Store frame indices in [start, end) where the commanded gripper state changes."""
+    if closed is None or end - start < 2:
+        return np.zeros(0, np.int64)
+    c = closed[start:end]
+    return start + 1 + np.nonzero(c[1:] != c[:-1])[0]
+
+
+def demo_targets(action: np.ndarray, episode_ends: np.ndarray, spec: str) -> np.ndarray:
+    """Every frame's target [N, 3 x components] (base frame, metres) of a whole store's actions
+    [N, 9] with its episode ends."""
+    parts = parse_spec(spec)
+    action = np.asarray(action)
+    pos = np.asarray(action[:, :3], np.float64)
+    ends = np.asarray(episode_ends, np.int64)
+    starts = np.concatenate([[0], ends[:-1]]).astype(np.int64)
+    closed = gripper_closed(action)
+    out = np.zeros((len(pos), 3 * len(parts)), np.float64)
+    for s, e in zip(starts, ends):
+        if e <= s:
+            continue
+        t = np.arange(s, e)
+        for j, part in enumerate(parts):
+            if part == "end":
+                src = np.full(len(t), e - 1)
+            elif part == "next_event":
+                events = gripper_events(closed, s, e)
+                # The first event at or after t; past the last one (or with none), the end pose.
+                src = np.append(events, e - 1)[np.searchsorted(events, t)]
+            else:
+                src = np.minimum(t + int(_AHEAD.match(part).group(1)), e - 1)
+            out[s:e, 3 * j : 3 * j + 3] = pos[src]
+    return out
