@@ -137,3 +137,22 @@ def test_bad_inputs(store, tmp_path):
         train("dp", store, tmp_path / "y", tiny(policy={"image_size": 64}), progress=False)
     with pytest.raises(BadConfigError, match="unknown training config keys"):
         TrainConfig.from_dict({"learning_rate": 1})
+
+
+def test_evaluating_and_serving_a_policy_import_no_trainer(store, tmp_path):
+    """Loading lives in anyview.policies.loading: a robot-side server or the evaluator, loading
+    and describing a trained policy, never imports anyview.train (issue 38)."""
+    import subprocess
+    import sys
+
+    train("dp", store, tmp_path / "run", tiny(max_steps=1), progress=False)
+    code = (
+        "import sys\n"
+        "from anyview.evaluation.runner import describe_checkpoint\n"
+        "from anyview.policies.loading import load_policy\n"
+        "import anyview.serve.session, anyview.serve.server, anyview.evaluation.probes, anyview.release\n"
+        f"describe_checkpoint({str(tmp_path / 'run')!r}); load_policy({str(tmp_path / 'run')!r})\n"
+        "assert 'anyview.train' not in sys.modules, 'the trainer was imported'\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert r.returncode == 0, r.stderr[-2000:]

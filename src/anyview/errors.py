@@ -13,6 +13,10 @@ class BadConfigError(AnyviewError, ValueError):
     """A setting, shape or value that cannot work."""
 
 
+class TrainingError(AnyviewError):
+    """Training cannot go on (a NaN loss, a checkpoint that does not fit or cannot be read)."""
+
+
 class UnknownNameError(AnyviewError, ValueError):
     """A name (task, view space, policy, ...) that is not registered."""
 

@@ -41,8 +41,8 @@ def _git_commit() -> str | None:
 
 def make_release(checkpoint: str | Path, out: str | Path, dtype: str = "float16") -> Path:
     """Write the release folder ``out`` from a run folder or checkpoint; returns its policy.pt."""
+    from anyview.policies.loading import load_checkpoint, save_checkpoint
     from anyview.run_layout import run_checkpoint
-    from anyview.train import load_checkpoint, save_checkpoint
 
     if dtype not in DTYPES:
         raise BadConfigError(f"unknown dtype {dtype!r}; valid: {', '.join(DTYPES)}")

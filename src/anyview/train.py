@@ -42,17 +42,19 @@ from tqdm import tqdm
 from anyview import distributed as D
 from anyview.config_types import check_types
 from anyview.data.dataset import FreeViewDataset, Normalizer, split_episodes
-from anyview.errors import AnyviewError, BadConfigError
+from anyview.errors import BadConfigError, TrainingError
 from anyview.policies.base import PolicyConfig
-from anyview.run_layout import CONFIG_DIR, preset_path, run_checkpoint
+
+# Loading lives beside the policies (evaluation and serving need no trainer); re-exported here
+# for the callers that knew it as anyview.train's.
+from anyview.policies.loading import export_checkpoint, load_checkpoint, load_policy, save_checkpoint  # noqa: F401
+from anyview.run_layout import CONFIG_DIR, preset_path
 
 # The policies that take policy.privileged (the simulator's object poses in the state, rung 0 of
 # the diagnostic ladder) and policy.encoder=none (no image encoder).
 PRIVILEGED_POLICIES = ("dp", "fp")
 
 
-class TrainingError(AnyviewError):
-    """Training cannot go on (a NaN loss, a checkpoint that does not fit)."""
 
 
 @dataclass
@@ -168,36 +170,7 @@ def apply_overrides(d: dict, overrides: list[str]) -> dict:
     return d
 
 
-# ---------------------------------------------------------------- checkpoints
-
-
-def save_checkpoint(path: Path, state: dict) -> None:
-    """Write atomically: a crash mid-write never replaces a good checkpoint."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    path = Path(path)
-    if path.is_dir():  # a run folder: its stage 2, else stage 1, else its own last checkpoint
-        path = run_checkpoint(path) or path
-    if not path.is_file():
-        raise TrainingError(f"no checkpoint at {path}")
-    try:
-        return torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 (torch raises many kinds for a bad file)
-        raise TrainingError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
-
-
-def export_checkpoint(policy, path: str | Path, data: dict | None = None, step: int = 0) -> Path:
-    """Save a policy built outside `anyview train` (an untrained one, for a test or a latency
-    benchmark) in the layout :func:`load_policy` reads: config, normaliser, weights, no EMA."""
-    path = Path(path)
-    save_checkpoint(path, {"policy_config": policy.config.to_dict(), "normalizer": policy.normalizer.to_json(),
-                           "model": policy.state_dict(), "ema": None, "step": step, "data": data or {}})  # fmt: skip
-    return path
+# ---------------------------------------------------------------- RNG state (in every checkpoint)
 
 
 def _rng_state(device: torch.device | None = None) -> dict:
@@ -794,36 +767,3 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     r = train_stage(policy, ds, cfg, out / "stage2", cfg.stage2_epochs, params=policy.trainable_parameters(), progress=progress,
                     desc=f"stage 2 ({policy_name})", data_meta=data_meta, tb_dir=out / "tb" / "stage2")  # fmt: skip
     return {"run": str(out), **r}
-
-
-def load_policy(checkpoint: str | Path, use_ema: bool = True, sampler: str | None = None, inference_steps: int | None = None):
-    """Rebuild a trained policy from a checkpoint (or run folder) alone. ``sampler`` (ddim | ddpm |
-    euler) and ``inference_steps`` replace the trained policy's sampling settings: they are
-    inference-only (the same weights sample either way)."""
-    from anyview.policies import make_policy
-
-    ck = load_checkpoint(checkpoint)
-    pc = dict(ck["policy_config"])
-    flow = pc.get("policy") in ("fp", "cal_fp")
-    if sampler is not None:
-        from anyview.policies.objectives import SAMPLERS
-
-        valid = ("euler",) if flow else SAMPLERS
-        if sampler not in valid:
-            raise BadConfigError(f"sampler {sampler!r} does not fit a {pc.get('policy')} policy; valid: {', '.join(valid)}")
-        if not flow:
-            pc["sampler"] = sampler
-    if inference_steps is not None:
-        if inference_steps < 1:
-            raise BadConfigError(f"inference steps must be >= 1, got {inference_steps}")
-        pc["num_inference_steps"] = int(inference_steps)
-    policy = make_policy(PolicyConfig.from_dict(pc), Normalizer.from_json(ck["normalizer"]))
-    policy.load_state_dict(ck["model"])
-    if use_ema and ck.get("ema") is not None:
-        from anyview.nn.ema import EMA
-
-        ema = EMA(policy)
-        ema.load_state_dict(ck["ema"])
-        ema.copy_to(policy)
-    policy.eval()
-    return policy

@@ -243,7 +243,7 @@ def probe(checkpoint: str | Path, seed: int = 0, dataset: str | Path | None = No
     episodes of the store, 5-fold, since it trains its own regressor)."""
     from anyview.data.dataset import FreeViewDataset
     from anyview.data.store import has_object_state, open_store
-    from anyview.train import load_policy
+    from anyview.policies.loading import load_policy
 
     meta = run_meta(checkpoint)
     val = meta.get("val_episodes") or []

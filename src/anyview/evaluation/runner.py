@@ -75,7 +75,7 @@ def _describe(cfg: EvalConfig) -> dict:
 def describe_checkpoint(checkpoint: str) -> dict:
     """A trained checkpoint's policy, shape and training data (read without building the policy;
     `anyview serve` reports the same in its hello)."""
-    from anyview.train import load_checkpoint
+    from anyview.policies.loading import load_checkpoint
 
     from anyview.policies.base import train_labels
 
@@ -118,12 +118,12 @@ def _make_agent(cfg: EvalConfig, desc: dict):
     elif cfg.checkpoint == "random":
         policy = RandomPolicy()
     else:
-        from anyview.train import load_policy
+        from anyview.policies.loading import load_policy
 
         policy = load_policy(cfg.checkpoint, use_ema=cfg.use_ema, sampler=cfg.sampler, inference_steps=cfg.inference_steps)
     estimator = None
     if cfg.estimator is not None:
-        from anyview.train import load_policy
+        from anyview.policies.loading import load_policy
 
         estimator = load_policy(cfg.estimator)
     return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise, estimator=estimator)
@@ -175,7 +175,7 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
     if desc["policy"] == "calib_est":
         raise BadConfigError(f"{cfg.checkpoint} is a calibration estimator: pass it as --estimator with a policy's --checkpoint")
     if cfg.estimator is not None:
-        from anyview.train import load_checkpoint
+        from anyview.policies.loading import load_checkpoint
 
         est = load_checkpoint(cfg.estimator)
         kind = (est.get("policy_config") or {}).get("policy")

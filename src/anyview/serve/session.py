@@ -63,7 +63,7 @@ def load_served(checkpoint: str, estimator: str | None = None, device: str = "cp
     """Load a policy checkpoint (and an optional calibration estimator) for serving; refuses a
     checkpoint that cannot be served before anything listens."""
     from anyview.evaluation.runner import describe_checkpoint
-    from anyview.train import load_policy
+    from anyview.policies.loading import load_policy
 
     desc = describe_checkpoint(checkpoint)
     if desc["policy"] == "calib_est":

@@ -17,7 +17,7 @@ def held_out_errors(run: str | Path, dataset: str | Path, episodes: list[int] | 
 
     from anyview.data.store import open_store
     from anyview.errors import BadConfigError
-    from anyview.train import load_policy
+    from anyview.policies.loading import load_policy
 
     est = load_policy(run)
     if episodes is None:

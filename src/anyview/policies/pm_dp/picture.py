@@ -130,7 +130,7 @@ def rollout_frames(policy, task: str, seed: int, view_space: str | None, image_s
 
 def main(argv: list[str] | None = None) -> int:
     from anyview.data.view import write_video
-    from anyview.train import load_policy
+    from anyview.policies.loading import load_policy
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", required=True, help="a pm_dp run folder or checkpoint")
