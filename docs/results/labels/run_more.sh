@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Issue 33, after the pick_cube choice: the chosen target (SPEC, default next_event; the cpu
 # preset's) on more tasks and methods, every store through export --format folder and import
-# (no object poses). Nothing is chosen on these runs, so each is evaluated once, on the test
-# seeds 200000-200049. Resumable.
+# (no object poses), evaluated on the development seeds 100000-100049 (test.sh evaluates the
+# runs once on the test seeds 200000-200049 after the recipe is fixed). Resumable.
 set -euo pipefail
 export MUJOCO_GL=egl
 L=outputs/labels
@@ -20,8 +20,8 @@ job() {  # name policy store task eval-view-space overrides...
   local run=$L/$name
   anyview train --policy $policy --dataset $s --out $run --preset cpu --max-steps 6400 threads=2 \
     policy.aux_demo_target=${TARGET:-next_event} "$@"
-  [ -f $run/eval_test/eval_info.json ] || anyview eval --checkpoint $run --task $task --episodes 50 \
-    --seed 200000 --view-space $view --workers 2 --videos 2 --out $run/eval_test
+  [ -f $run/eval_dev/eval_info.json ] || anyview eval --checkpoint $run --task $task --episodes 50 \
+    --seed 100000 --view-space $view --workers 2 --videos 2 --out $run/eval_dev
 }
 for what in ${JOBS:-pm_dp:pull_drawer pm_dp:push_stick pm_dp:arrange_bottle cal_lifted:pick_cube dp:pick_cube dp_fixed:pick_cube}; do
   m=${what%%:*} t=${what##*:}

@@ -54,7 +54,7 @@ def cell_result(job: Job, root: Path) -> dict | None:
                  "estimate_rot_deg_median": float(np.median([e["rot_deg"] for e in est]))}  # fmt: skip
     return {**extra, "pc_success": a["pc_success"], "n_success": a["n_success"], "n_episodes": a["n_episodes"],
             "ci95_low": a["ci95_low"], "ci95_high": a["ci95_high"], "eval_s": a.get("eval_s"),
-            "seed_first": info["seeds"][0], "seed_last": info["seeds"][-1],
+            "seed_first": info["seeds"][0], "seed_last": info["seeds"][-1], "train_labels": info.get("train_labels"),
             "train_s": _train_seconds(job, root), "eval_info": str(job.path(root) / "eval_info.json")}  # fmt: skip
 
 
@@ -62,7 +62,8 @@ def _fmt_cell(r: dict | None, paper: float | None, rel: str) -> str:
     p = f" · paper {paper:g}%" if paper is not None else ""
     if r is None:
         return f"—{p}"
-    return f"[{r['pc_success']:.0f}% ({r['ci95_low']:.1f}–{r['ci95_high']:.1f})]({rel}){p}"
+    sim = " †" if r.get("train_labels") not in (None, "demonstrations") else ""  # a simulator-only label
+    return f"[{r['pc_success']:.0f}% ({r['ci95_low']:.1f}–{r['ci95_high']:.1f})]({rel}){sim}{p}"
 
 
 def _col_label(c: str) -> str:
@@ -99,7 +100,8 @@ def csv_rows(suite: str, tables: list[Table], root: Path) -> list[dict]:
                 "suite": suite, "table": i, "row": c.row, "col": c.col, **{f"cfg_{k}": v for k, v in c.fields.items()},
                 "pc_success": r.get("pc_success"), "n_success": r.get("n_success"), "n_episodes": r.get("n_episodes"),
                 "ci95_low": r.get("ci95_low"), "ci95_high": r.get("ci95_high"), "paper_pc_success": t.paper.get((c.row, c.col)),
-                "seeds": f"{r['seed_first']}-{r['seed_last']}" if r else None, "train_s": r.get("train_s"), "eval_s": r.get("eval_s"),
+                "seeds": f"{r['seed_first']}-{r['seed_last']}" if r else None, "train_labels": r.get("train_labels"),
+                "train_s": r.get("train_s"), "eval_s": r.get("eval_s"),
                 "estimate_centre_mm_median": r.get("estimate_centre_mm_median"), "estimate_rot_deg_median": r.get("estimate_rot_deg_median"),
                 "eval_info": os.path.relpath(r["eval_info"], root) if r else None, "commands": " && ".join(j.command(root) for j in chain),
             })  # fmt: skip
@@ -200,7 +202,9 @@ def write_report(root: Path, suites: dict[str, tuple[dict, list[Table]]]) -> tup
         "Each cell: success rate over closed-loop evaluation episodes, with its 95% Wilson interval, linked to",
         "its `eval_info.json`; `paper` is the paper's number for the same cell (our tasks are re-implementations:",
         "compare ratios, not values). `results.csv` lists each cell's commands and training time;",
-        "`commands.sh` every command in the order it ran.",
+        "`commands.sh` every command in the order it ran. † marks a cell whose policy was trained with a",
+        "simulator-only label (its eval_info.json's `train_labels`, e.g. `sim_object_pose`); every other cell",
+        "read only the demonstrations (an eval_info.json older than the field says neither).",
         "",
     ]
     rows: list[dict] = []
