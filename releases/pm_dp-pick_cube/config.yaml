@@ -1,5 +1,5 @@
 policy_name: pm_dp
-dataset: outputs/stores/pick_cube_default_300.zarr
+dataset: outputs/labels/pick_cube_300_imported.zarr
 task: pick_cube
 train_episodes:
 - 1
@@ -303,8 +303,8 @@ val_episodes:
 - 282
 - 291
 - 294
-batch_size: 128
-lr: 0.0007
+batch_size: 64
+lr: 0.0005
 weight_decay: 1.0e-06
 betas:
 - 0.95
@@ -312,15 +312,15 @@ betas:
 warmup_steps: 50
 epochs: 90
 stage2_epochs: 20
-max_steps: 3200
+max_steps: 6400
 val_fraction: 0.1
 ema: true
 checkpoint_every: 500
 log_every: 20
-last_every: 100
-precision: bf16
-fused_adamw: true
-prefetch: true
+last_every: null
+precision: fp32
+fused_adamw: false
+prefetch: false
 seed: 0
 threads: 2
 drop_idle_frames: false
@@ -388,7 +388,11 @@ policy:
   bg_margin: 0.01
   bg_colour_lo: null
   bg_colour_hi: null
-  aux_object_weight: 1.0
+  aux_demo_weight: 1
+  aux_demo_target: end
+  aux_demo_frame: auto
+  aux_demo_dim: 3
+  aux_object_weight: 0
   aux_object_frame: auto
   aux_objects: all
   aux_object_dim: 3
