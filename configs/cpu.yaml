@@ -4,13 +4,14 @@
 #   replays the motion in it and ignores its images (the "copycat" failure);
 # - random 56 px crops of the 64 px frames in training (centre crop at test), RGB and depth alike;
 # - an auxiliary loss from the demonstrations alone (policy.aux_demo_weight): the image features
-#   must predict the episode's last commanded tool point (policy.aux_demo_target: end; also
-#   next_event, ahead<N>: anyview.data.demo_targets), in the camera frame for DP, in the robot
-#   base frame for pm_dp. Every store has that label, real recordings and LeRobot imports too;
-#   off, with a note, for policies without the head (bct, act). pm_dp from free views,
-#   pick_cube, 300 episodes through export and import: 6% without any head; end 96%,
-#   next_event 94%, ahead16 94% (development seeds); end 98% on the test seeds
-#   (docs/results/labels).
+#   must predict the commanded tool point at the next gripper event, i.e. the grasp point before
+#   a grasp and the place point after it (policy.aux_demo_target: next_event; also end, ahead<N>:
+#   anyview.data.demo_targets), in the camera frame for DP, in the robot base frame for pm_dp.
+#   Every store has that label, real recordings and LeRobot imports too; off, with a note, for
+#   policies without the head (bct, act). pm_dp from free views, 300 episodes through export and
+#   import (docs/results/labels), development seeds: pick_cube 6% without any head, next_event
+#   94%, end 96%; arrange_bottle next_event 56%, end 10% (its end pose names no bottle). Test
+#   seeds 200000+, next_event: pick_cube 92%, arrange_bottle 72%, push_stick 100%.
 # - the simulator-only object head (policy.aux_object_weight: the objects' true positions from
 #   data/object_state) is off: no real dataset has that label. It took one fixed camera's DP
 #   on pick_cube from 46% to 76% and pm_dp from 6% to 98% (docs/results/point_maps); a run that
@@ -37,7 +38,7 @@ policy:
   n_obs_images: 2
   crop: 56
   aux_demo_weight: 1.0
-  aux_demo_target: end
+  aux_demo_target: next_event
   horizon: 8
   num_train_timesteps: 100
   num_inference_steps: 10

@@ -259,7 +259,7 @@ The second row is the problem anyview is for: a policy trained from one camera f
 moves. The first is the answer: pm_dp lifts every pixel into the robot's frame through the camera's
 calibration, so a new camera shows it the same scene. Both train with the `{cfg.preset}` preset (2 observation
 steps, 56 px random crops; pm_dp {cfg.pm_steps} steps, DP {cfg.dp_steps}) including
-its auxiliary loss on where the demonstration's tool point ends (`policy.aux_demo_weight`),
+its auxiliary loss on where the demonstration closes the gripper next (`policy.aux_demo_weight`),
 a label every real dataset has too: no simulator-only label is read (`train_labels` in each
 eval_info.json). Final training losses: pm_dp {_fmt(_final_loss(out / "pm_dp"))}, DP {_fmt(_final_loss(out / "dp"))}.
 

@@ -115,14 +115,14 @@ class PolicyConfig:
     bg_colour_hi: list[int] | None = None
     # The auxiliary head from the demonstrations alone (0 = off; the cpu preset's 1.0): a linear
     # head on the newest image's features predicts where the demonstration goes
-    # (anyview.data.demo_targets: by default the episode's last commanded tool point, where the
-    # task ends), its MSE weighted by this beside the action loss. It
+    # (anyview.data.demo_targets: by default the commanded tool point at the next gripper event,
+    # the grasp point before a grasp), its MSE weighted by this beside the action loss. It
     # asks the image encoder to localise the object, which the action loss alone leaves to the
     # state history (pm_dp on free-view pick_cube: 6% without any head). Every store has these
     # labels, simulated or imported; eval_info.json's train_labels stays "demonstrations".
     aux_demo_weight: float = 0.0
     # Its target, components joined by '+': next_event | end | ahead<N> (3 values each).
-    aux_demo_target: str = "end"
+    aux_demo_target: str = "next_event"
     # Its frame: camera, base or auto (base for pm_dp, else camera), as aux_object_frame.
     aux_demo_frame: str = "auto"
     aux_demo_dim: int = 3  # 3 x components; `anyview train` sets it from aux_demo_target
