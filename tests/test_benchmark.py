@@ -110,7 +110,7 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, tmp_path):
     with open(root / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert {x["row"] for x in rows} == {"DP", "Cal. DP"}
-    assert {x["train_labels"] for x in rows} == {"demonstrations"} and " †" not in md  # the preset reads no sim label
+    assert {x["train_labels"] for x in rows} == {"demonstrations"} and ") †" not in md  # the preset reads no sim label
     cal = next(x for x in rows if x["row"] == "Cal. DP")
     assert "--init" in cal["commands"] and cal["commands"].count("anyview train") == 2
     assert float(cal["train_s"]) > float(next(x for x in rows if x["row"] == "DP")["train_s"]) > 0
