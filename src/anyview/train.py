@@ -550,14 +550,30 @@ def _object_heads(p: PolicyConfig) -> bool:
     return p.aux_object_weight > 0 or p.cal_aux_weight > 0
 
 
-AUX_POLICIES = ("dp", "cal_dp", "fp", "cal_fp", "pm_dp", "dp3")  # the policies with an auxiliary object head
+AUX_POLICIES = ("dp", "cal_dp", "fp", "cal_fp", "pm_dp", "dp3")  # the policies with auxiliary heads on their images
+
+
+def _image_head_missing(cfg: TrainConfig, policy_name: str) -> str | None:
+    """Why the policy has no image features for an auxiliary head to read (None: it has)."""
+    if policy_name not in AUX_POLICIES:
+        return f"it applies to {', '.join(AUX_POLICIES)}, not {policy_name}"
+    if cfg.policy.encoder == "none":
+        return "the policy has no image encoder (encoder=none)"
+    return None
+
+
+def _head_off(cfg: TrainConfig, weight: str, why: str) -> TrainConfig:
+    """``cfg`` with the head of ``policy.<weight>`` off, and a note saying why."""
+    if D.is_main():
+        print(f"note: policy.{weight}={getattr(cfg.policy, weight):g} is off for this run: {why}", flush=True)
+    return replace(cfg, policy=replace(cfg.policy, **{weight: 0.0}))
 
 
 def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainConfig:
     """The auxiliary heads where they apply. The cpu preset's head on the demonstrations' target
-    (policy.aux_demo_weight) is off, with a note, for policies without an image head; the
-    sim-only object head (policy.aux_object_weight) also for stores without the simulator's
-    object poses (real recordings)."""
+    (policy.aux_demo_weight) is off, with a note, for policies without an image head; so is the
+    sim-only object head (policy.aux_object_weight), which a store without the simulator's
+    object poses (a real recording) refuses."""
     from anyview.data.demo_targets import target_dim
     from anyview.data.store import has_object_state, open_store
 
@@ -566,17 +582,8 @@ def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainCo
         raise BadConfigError(f"policy.aux_demo_weight must be >= 0, got {dw}")
     if dw > 0:
         dim = target_dim(cfg.policy.aux_demo_target)  # checks the spec before anything is read
-        why = None
-        if policy_name not in AUX_POLICIES:
-            why = f"it applies to {', '.join(AUX_POLICIES)}, not {policy_name}"
-        elif cfg.policy.encoder == "none":
-            why = "the policy has no image encoder (encoder=none)"
-        if why is not None:
-            if D.is_main():
-                print(f"note: policy.aux_demo_weight={dw:g} is off for this run: {why}", flush=True)
-            cfg = replace(cfg, policy=replace(cfg.policy, aux_demo_weight=0.0))
-        else:
-            cfg = replace(cfg, policy=replace(cfg.policy, aux_demo_dim=dim))
+        why = _image_head_missing(cfg, policy_name)
+        cfg = _head_off(cfg, "aux_demo_weight", why) if why else replace(cfg, policy=replace(cfg.policy, aux_demo_dim=dim))
     w = cfg.policy.aux_object_weight
     if w < 0:
         raise BadConfigError(f"policy.aux_object_weight must be >= 0, got {w}")
@@ -589,23 +596,17 @@ def _aux_for(cfg: TrainConfig, policy_name: str, dataset: str | Path) -> TrainCo
         raise BadConfigError(f"policy.cal_aux_weight needs the simulator's object poses; {dataset} has no data/object_state")
     if w == 0:
         return cfg
-    why = None
-    if policy_name not in AUX_POLICIES:
-        why = f"it applies to {', '.join(AUX_POLICIES)}, not {policy_name}"
-    elif cfg.policy.encoder == "none":
-        why = "the policy has no image encoder (encoder=none)"
-    elif not has_object_state(open_store(dataset, check_values=False)):
+    why = _image_head_missing(cfg, policy_name)
+    if why is not None:
+        return _head_off(cfg, "aux_object_weight", why)
+    if not has_object_state(open_store(dataset, check_values=False)):
         # Asked for by name (no preset sets it): a refusal, not a quiet fallback.
         raise BadConfigError(
             f"policy.aux_object_weight={w:g} is the simulator-only object head, and {dataset} has no "
             "simulator object poses (data/object_state; a real recording or an older store): leave it at 0; "
             "the demonstrations' head (policy.aux_demo_weight) needs no simulator label"
         )
-    if why is None:
-        return cfg
-    if D.is_main():
-        print(f"note: policy.aux_object_weight={w:g} is off for this run: {why}", flush=True)
-    return replace(cfg, policy=replace(cfg.policy, aux_object_weight=0.0))
+    return cfg
 
 
 def _data_meta(dataset: str | Path) -> dict:

@@ -96,6 +96,13 @@ def idle_frames(action: np.ndarray, starts: np.ndarray, ends: np.ndarray, tol: f
     return idle
 
 
+def _camera_and_base_dm(points: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Base-frame points [N, K, 3] (metres) in each frame's camera frame (extrinsics ``ext``
+    [N, 4, 4]) and in the base frame, flattened to [N, 3K] float32 decimetres."""
+    cam = np.einsum("nij,nkj->nki", ext[:, :3, :3], points) + ext[:, None, :3, 3]
+    return (10.0 * cam).reshape(len(points), -1).astype(np.float32), (10.0 * points).reshape(len(points), -1).astype(np.float32)
+
+
 class FreeViewDataset(torch.utils.data.Dataset):
     """Windows over the chosen episodes of a store, held in memory (cpu-scale stores are small)."""
 
@@ -145,8 +152,9 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.n_obs, self.horizon = int(n_obs), int(horizon)
         # Copy the chosen episodes into contiguous arrays once; samples index into them.
         keep = np.ones(int(ends[-1]) if len(ends) else 0, bool)
+        actions = np.asarray(root["data/action"][:])  # the whole store's: idle frames and demo targets need every episode
         if drop_idle:
-            keep = idle_frames(np.asarray(root["data/action"][:]), starts, ends) == 0
+            keep = idle_frames(actions, starts, ends) == 0
         rows = np.concatenate([np.arange(starts[e], ends[e])[keep[starts[e] : ends[e]]] for e in episodes]) if episodes else np.zeros(0, np.int64)  # fmt: skip
         sel = slice(None) if len(episodes) == len(ends) and keep.all() else rows
         self.rgb = np.asarray(root["data/rgb"][:][sel])
@@ -156,7 +164,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
         objects = np.asarray(root["data/object_state"][:][sel], np.float32) if privileged or object_target else None
         if self.privileged:  # [N, 9] robot state + [N, K] object poses
             self.state = np.concatenate([self.state, objects], axis=1)
-        self.action = np.asarray(root["data/action"][:][sel], np.float32)
+        self.action = np.asarray(actions[sel], np.float32)
         if self.canonical:
             self.canonical_rgb = np.asarray(root["data/canonical_rgb"][:][sel])
             self.canonical_depth = np.asarray(root["data/canonical_depth"][:][sel])
@@ -166,27 +174,25 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.ep_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         self.ep_end = self.ep_start + lengths
         self.frame_episode = np.repeat(np.arange(len(episodes)), lengths)
+        # The auxiliary heads' targets: base-frame points [N, K, 3] of each frame, given in each
+        # frame's camera frame and in the base frame, in decimetres (a 1 cm error costs 0.01, the
+        # scale of the diffusion loss). [N, 3K] each.
+        ext = None
+        if demo_target is not None or object_target:
+            ext = np.asarray(root["meta/extrinsics"][:], np.float64)[episodes][self.frame_episode]  # [N,4,4]
         self.demo_cam = self.demo_base = None
         if demo_target is not None:
             from anyview.data.demo_targets import demo_targets
 
             # Over the whole store (the gripper threshold is the store's), then this subset's rows.
-            pts = demo_targets(np.asarray(root["data/action"][:]), ends, demo_target)[sel]
-            pts = pts.reshape(len(pts), -1, 3)
-            ext = np.asarray(root["meta/extrinsics"][:], np.float64)[episodes][self.frame_episode]  # [N,4,4]
-            cam = np.einsum("nij,nkj->nki", ext[:, :3, :3], pts) + ext[:, None, :3, 3]
-            self.demo_cam = (10.0 * cam).reshape(len(pts), -1).astype(np.float32)
-            self.demo_base = (10.0 * pts).reshape(len(pts), -1).astype(np.float32)
+            pts = demo_targets(actions, ends, demo_target)[sel]
+            self.demo_cam, self.demo_base = _camera_and_base_dm(pts.reshape(len(pts), -1, 3), ext)
         self.object_cam = self.object_base = None
         if object_target:
-            # Every task object's position (object_state holds position + quaternion per object) in
-            # each frame's camera frame, in decimetres (a 1 cm error costs 0.01, the scale of the
-            # diffusion loss): what the image itself shows. [N, 3K], objects in key-point order.
-            ext = np.asarray(root["meta/extrinsics"][:], np.float64)[episodes][self.frame_episode]  # [N,4,4]
+            # Every task object's position (object_state holds position + quaternion per object),
+            # in key-point order: the camera frame is what the image itself shows.
             p = objects.reshape(len(objects), -1, 7)[:, :, :3].astype(np.float64)  # [N, K, 3]
-            cam = np.einsum("nij,nkj->nki", ext[:, :3, :3], p) + ext[:, None, :3, 3]
-            self.object_cam = (10.0 * cam).reshape(len(p), -1).astype(np.float32)
-            self.object_base = (10.0 * p).reshape(len(p), -1).astype(np.float32)  # the same points, base frame
+            self.object_cam, self.object_base = _camera_and_base_dm(p, ext)
         self.normalizer = normalizer or Normalizer.fit({"state": self.state, "action": self.action})
         self.state_n = self.normalizer.normalize("state", self.state)
         self.action_n = self.normalizer.normalize("action", self.action)

@@ -145,7 +145,7 @@ def demo_head_probe(policy, ds, batch: int = 64) -> dict:
     does not localise what the demonstration goes to), as the policy sees the images at test
     (eval mode: the centre crop)."""
     head = getattr(policy, "demo_head", None)
-    if head is None or ds.demo_base is None:
+    if head is None or ds.demo_base is None or not hasattr(policy, "encoder_inputs"):  # DP3: no image encoder to read
         return {}
     key = policy.demo_key
     was = policy.training
@@ -153,8 +153,7 @@ def demo_head_probe(policy, ds, batch: int = 64) -> dict:
     preds, targets = [], []
     for i in range(0, len(ds), batch):
         b = ds.batch(np.arange(i, min(i + batch, len(ds))))
-        obs = policy._inputs(dict(b, state=policy.normalizer.unnormalize("state", b["state"])), False, None)
-        obs = dict(obs, state=policy.normalizer.normalize("state", obs["state"].float()))
+        obs = policy.encoder_inputs(dict(b, state=policy.normalizer.unnormalize("state", b["state"])))
         preds.append(head(policy.obs_encoder.encode(obs)[1]).numpy())
         targets.append(b[key].numpy())
     policy.train(was)

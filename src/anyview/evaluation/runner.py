@@ -75,9 +75,8 @@ def _describe(cfg: EvalConfig) -> dict:
 def describe_checkpoint(checkpoint: str) -> dict:
     """A trained checkpoint's policy, shape and training data (read without building the policy;
     `anyview serve` reports the same in its hello)."""
-    from anyview.policies.loading import load_checkpoint
-
     from anyview.policies.base import train_labels
+    from anyview.policies.loading import load_checkpoint
 
     ck = load_checkpoint(checkpoint)
     pc = ck.get("policy_config") or {}

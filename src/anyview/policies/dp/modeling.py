@@ -77,21 +77,21 @@ class DiffusionPolicy(Policy):
             kernel_size=config.kernel_size,
             n_groups=config.n_groups,
         )
-        self.aux_head: nn.Linear | None = None
+        # Linear heads on the newest image's features: the sim-only object head, and the same
+        # kind of head on the demonstrations' own target (anyview.data.demo_targets).
         self.aux_key = aux_target_key(config, self.AUX_AUTO_FRAME)
-        if config.aux_object_weight > 0:
-            dim = getattr(self.obs_encoder, "image_feature_dim", None)
-            if dim is None:
-                raise BadConfigError("policy.aux_object_weight needs an image encoder (not encoder=none)")
-            self.aux_head = nn.Linear(dim, config.aux_object_dim)
-        # The same kind of head on the demonstrations' own target (anyview.data.demo_targets).
-        self.demo_head: nn.Linear | None = None
+        self.aux_head = self._image_head("aux_object_weight", config.aux_object_dim)
         self.demo_key = aux_target_key(config, self.AUX_AUTO_FRAME, "demo")
-        if config.aux_demo_weight > 0:
-            dim = getattr(self.obs_encoder, "image_feature_dim", None)
-            if dim is None:
-                raise BadConfigError("policy.aux_demo_weight needs an image encoder (not encoder=none)")
-            self.demo_head = nn.Linear(dim, config.aux_demo_dim)
+        self.demo_head = self._image_head("aux_demo_weight", config.aux_demo_dim)
+
+    def _image_head(self, weight: str, out_dim: int) -> nn.Linear | None:
+        """The auxiliary head of ``policy.<weight>`` (None when that weight is 0)."""
+        if getattr(self.config, weight) <= 0:
+            return None
+        dim = getattr(self.obs_encoder, "image_feature_dim", None)
+        if dim is None:
+            raise BadConfigError(f"policy.{weight} needs an image encoder (not encoder=none)")
+        return nn.Linear(dim, out_dim)
 
     # --- hooks the calibration and point-map variants override ---------------------------------
 
@@ -142,8 +142,7 @@ class DiffusionPolicy(Policy):
         # The caller picks train/eval mode (eval gives the centre crop); sampling never needs grads.
         if self.normalizer is None:
             raise BadConfigError("predict_action needs the normaliser the policy was trained with")
-        obs = self._inputs(obs, False, generator)
-        obs = dict(obs, state=self.normalizer.normalize("state", obs["state"].float()))
+        obs = self.encoder_inputs(obs, generator)
         cond = self.obs_encoder(obs)
         context = self._context(obs, generator, training=False)
         # The condition is fixed across the denoising steps: project it through FiLM only once.
@@ -151,6 +150,12 @@ class DiffusionPolicy(Policy):
         shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
         x = self.objective.sample(lambda x, t: self._net(x, t, cond, context, cache), shape, generator, cond.device)
         return self.normalizer.unnormalize("action", x)
+
+    def encoder_inputs(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """An observation batch (raw state) as the observation encoder reads it at inference: the
+        policy's inputs added, the state normalised."""
+        obs = self._inputs(obs, False, generator)
+        return dict(obs, state=self.normalizer.normalize("state", obs["state"].float()))
 
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]

@@ -58,10 +58,13 @@ def keypoints_and_estimate(policy, agent: ChunkAgent, obs: dict) -> tuple[np.nda
     lo, hi = enc.box_lo, enc.box_hi
     metres = (kp * (hi - lo) / 2 + (lo + hi) / 2).numpy() if not enc.relative else None
     est = None
-    # The sim-only object head if the policy has one, else the demonstrations' head (its rows: the
-    # next-event point and the other components of policy.aux_demo_target).
-    head = next((h for h, key in ((policy.aux_head, policy.aux_key), (getattr(policy, "demo_head", None), getattr(policy, "demo_key", None)))
-                 if h is not None and key in ("object_base", "demo_base")), None)  # fmt: skip
+    # The sim-only object head if the policy has a base-frame one, else the demonstrations' head
+    # (a row per component of policy.aux_demo_target).
+    head = None
+    if policy.aux_head is not None and policy.aux_key == "object_base":
+        head = policy.aux_head
+    elif policy.demo_head is not None and policy.demo_key == "demo_base":
+        head = policy.demo_head
     if head is not None:
         feats = enc(rgb, depth, batch["intrinsics"], batch["calib"])
         est = head(feats)[0].numpy().reshape(-1, 3) / 10.0  # decimetres; one row per point
