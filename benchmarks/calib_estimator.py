@@ -27,7 +27,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     from anyview.data.store import open_store
-    from anyview.policies.calib_est.evaluation import held_out_errors
+    from anyview.evaluation.calib_est import held_out_errors
 
     t0 = time.perf_counter()
     out = {"validation": held_out_errors(args.run, args.dataset)}

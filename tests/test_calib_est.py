@@ -109,7 +109,7 @@ def test_train_estimator_and_evaluate_with_its_estimate(tmp_path):
     import sys
 
     from anyview.data.generate import generate
-    from anyview.policies.calib_est.evaluation import held_out_errors
+    from anyview.evaluation.calib_est import held_out_errors
     from anyview.train import TrainConfig, train
 
     store = tmp_path / "s.zarr"

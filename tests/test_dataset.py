@@ -218,3 +218,16 @@ def test_drop_idle_leaves_out_the_waits_and_keeps_episodes_apart(store):
     within[lean.ep_start] = False
     assert (np.abs(np.diff(lean.action, axis=0)).max(1)[within[1:]] > 1e-6).all()
     assert lean[0]["action"].shape == full[0]["action"].shape
+
+
+def test_the_progress_bar_shows_seeds_as_integers():
+    import io
+
+    from tqdm import tqdm
+
+    from anyview.data.generate import progress_note
+
+    bar = tqdm(total=3, file=io.StringIO())
+    bar.set_postfix_str(progress_note(5_000_000, 1))
+    assert "seed=5000000, failed=1" in str(bar) and "e+" not in str(bar)
+    bar.close()

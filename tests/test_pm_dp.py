@@ -15,14 +15,9 @@ from anyview import geometry as geo
 from anyview.data.background import remove_background
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError
+from anyview.nn.point_maps import expected_points, point_map, pool_point_map, scale_points
 from anyview.policies import POLICIES, TRAINABLE, PolicyConfig, make_policy
-from anyview.policies.pm_dp.modeling import (
-    PointMapDiffusionPolicy,
-    expected_points,
-    point_map,
-    pool_point_map,
-    scale_points,
-)
+from anyview.policies.pm_dp.modeling import PointMapDiffusionPolicy
 from anyview.sim.camera import Camera
 from anyview.sim.env import FreeViewEnv
 from anyview.sim.tasks import TASKS
@@ -375,7 +370,7 @@ def test_train_two_steps_and_evaluate_one_episode(tmp_path):
     assert info["policy"] == "pm_dp" and info["aggregated"]["n_episodes"] == 1
     assert info["per_episode"][0]["steps"] >= 1
     # The pictures: the point map of the first frame and a rollout with the keypoints drawn.
-    from anyview.policies.pm_dp.picture import main as picture
+    from anyview.evaluation.point_map_picture import main as picture
 
     assert picture(["--checkpoint", str(tmp_path / "run"), "--seed", "100000", "--out", str(tmp_path / "pic")]) == 0
     import imageio.v3 as iio

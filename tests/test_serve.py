@@ -319,12 +319,48 @@ def test_wrong_or_missing_token_is_refused(served, tmp_path):
     assert served["proc"].poll() is None
 
 
+def _read_two_lines(proc, timeout_s: float = 30.0) -> list[str]:
+    lines, t0 = [], time.time()
+    while len(lines) < 2 and time.time() - t0 < timeout_s:
+        line = proc.stdout.readline()
+        if line:
+            lines.append(line)
+    return lines
+
+
+def test_off_loopback_a_token_is_made_unless_no_auth(served, tmp_path, monkeypatch):
+    """`--host 0.0.0.0` without --token-file: a random token, printed once and in a 0600 file
+    whose path is printed, and connections without it refused; --no-auth serves anyone."""
+    monkeypatch.setenv("ANYVIEW_HOME", str(tmp_path / "home"))
+    with running_server("--checkpoint", str(served["ck"]), "--host", "0.0.0.0") as (url, proc):
+        assert "token required" in proc.banner
+        text = "".join(_read_two_lines(proc))
+        files = list((tmp_path / "home").glob("serve-*.token"))
+        assert len(files) == 1 and str(files[0]) in text
+        assert files[0].stat().st_mode & 0o777 == 0o600
+        token = files[0].read_text().strip()
+        assert len(token) >= 32 and token in text
+        local = url.replace("0.0.0.0", "127.0.0.1")
+        with pytest.raises(ServerUnavailable, match="HTTP 401"):
+            PolicyClient(local, retries=0)
+        with PolicyClient(local, token_file=str(files[0]), retries=0) as c:
+            assert c.hello["type"] == "hello"
+    with running_server("--checkpoint", str(served["ck"]), "--host", "0.0.0.0", "--no-auth") as (url, proc):
+        assert "no token" in proc.banner
+        with PolicyClient(url.replace("0.0.0.0", "127.0.0.1"), retries=0) as c:
+            assert c.hello["type"] == "hello"
+    assert len(list((tmp_path / "home").glob("serve-*.token"))) == 1  # --no-auth wrote none
+    r = subprocess.run([sys.executable, "-m", "anyview", "serve", "--checkpoint", str(served["ck"]), "--no-auth",
+                        "--token-file", served["token"]], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 2 and "contradict" in r.stderr
+
+
 def test_cli_refusals_are_one_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "anyview", "serve", "--checkpoint", str(tmp_path / "missing.pt")],
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "no checkpoint" in r.stderr
     r = subprocess.run([sys.executable, "-m", "anyview", "serve", "--help"], capture_output=True, text=True, timeout=60)
     for flag in ("--checkpoint", "--host", "--port", "--token-file", "--estimator", "--device", "--threads",
-                 "--n-action-steps", "--max-message-bytes", "--max-sessions", "--no-ema", "--quiet"):  # fmt: skip
+                 "--n-action-steps", "--max-message-bytes", "--max-sessions", "--no-ema", "--quiet", "--no-auth"):  # fmt: skip
         assert flag in r.stdout
     assert "127.0.0.1" in r.stdout

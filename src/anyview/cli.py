@@ -467,14 +467,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="Load a checkpoint once and serve it over a websocket (msgpack messages: hello, reset, infer, "
         "close; see docs/real_robot.md). Every connection is its own session with its own observation history, "
         "action queue, random stream and calibration. Binds to 127.0.0.1 unless --host says otherwise; with "
-        "--token-file a connection without the token is refused in the handshake. Stop with Ctrl-C.",
+        "--token-file a connection without the token is refused in the handshake. Off loopback without "
+        "--token-file a random token is made, printed and written to a 0600 file (under $ANYVIEW_HOME, default "
+        "~/.anyview) unless --no-auth. Stop with Ctrl-C.",
     )
     s.add_argument("--checkpoint", required=True, help="a checkpoint (.pt) or run folder from `anyview train`")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1, this machine only; "
-                   "0.0.0.0 for every interface, then use --token-file)")  # fmt: skip
+                   "0.0.0.0 for every interface: a token is then required, --token-file's or a generated one)")  # fmt: skip
     s.add_argument("--port", type=int, default=8000, help="TCP port (default: 8000; 0 picks a free one, printed at start)")
     s.add_argument("--token-file", help="file holding a secret token (one word, >= 16 characters); clients must send "
                    "it as `Authorization: Bearer <token>`")  # fmt: skip
+    s.add_argument("--no-auth", action="store_true", help="off loopback without --token-file, serve anyone who "
+                   "reaches the port (default: generate a token; loopback never needs one)")  # fmt: skip
     s.add_argument("--estimator", help="a calibration-estimator run (`anyview train --policy calib_est`) for sessions "
                    "that reset with calib 'estimated'")  # fmt: skip
     s.add_argument("--device", default="auto", help="torch device of the policy: auto (cuda if present, default), cpu, cuda, cuda:N")

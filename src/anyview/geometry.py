@@ -72,7 +72,8 @@ def quat_to_mat(q: ArrayLike) -> Array:
 
 def quat_to_mat_entries(w, x, y, z) -> list:
     """The nine row-major entries of the rotation of a unit quaternion, as plain arithmetic on
-    its components: numpy here, torch in :mod:`anyview.nn.pose`, one formula for both."""
+    its components: numpy in :func:`quat_to_mat`, torch in :func:`quat_to_mat_torch`, one formula
+    for both."""
     return [
         1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
         2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
@@ -284,6 +285,23 @@ def depth_to_points(
     return pts, d.reshape(-1) > 0
 
 
+def quat_to_mat_torch(q: Tensor) -> Tensor:
+    """Torch: rotation matrices [..., 3, 3] of quaternions [..., 4] ``[w, x, y, z]`` (normalised
+    here). The networks' copy of :func:`quat_to_mat` (re-exported by :mod:`anyview.nn.pose`)."""
+    import torch
+
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    r = torch.stack(quat_to_mat_entries(*q.unbind(-1)), dim=-1)
+    return r.view(*q.shape[:-1], 3, 3)
+
+
+def _calib_rot_trans(calib: Tensor) -> tuple[Tensor, Tensor]:
+    """Torch: the rotation [N, 3, 3] and translation [N, 3] of calibration vectors [N, 7]
+    (``T_cam_from_base``), float32."""
+    c = calib.float()
+    return quat_to_mat_torch(c[..., 3:]), c[..., :3]
+
+
 def _pixel_rays(intrinsics: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
     """Torch: each pixel's ray at z-depth 1 in the camera frame, its x and y [N, H, W] (float32)
     for intrinsics [N, 4]: ``((u - cx) / fx, (v - cy) / fy)``."""
@@ -309,16 +327,13 @@ def depth_to_base_points(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tu
     the background removal's workspace mask."""
     import torch
 
-    from anyview.nn.pose import calib_to_pose  # torch pose maths; it imports this module
-
     n, h, w = depth.shape
     z = depth.float()
     valid = torch.isfinite(z) & (z > 0)
     z = torch.where(valid, z, torch.zeros_like(z))
     rx, ry = _pixel_rays(intrinsics, h, w)
     cam = torch.stack([rx * z, ry * z, z], dim=-1).view(n, h * w, 3)
-    t = calib_to_pose(calib.float())
-    rot, trans = t[:, :3, :3], t[:, :3, 3]
+    rot, trans = _calib_rot_trans(calib)
     # p_B = R^T (p_C - t): the inverse of T_cam_from_base, without inverting a 4x4.
     base = (cam - trans[:, None]) @ rot
     return base, valid.view(n, h * w)
@@ -334,15 +349,13 @@ def depth_to_point_map(depth: Tensor, intrinsics: Tensor, calib: Tensor, out: Te
     full image's)."""
     import torch
 
-    from anyview.nn.pose import calib_to_pose
-
     n, _, h, w = depth.shape
     z = depth[:, 0].float()
     valid = torch.isfinite(z) & (z > 0)
     z = torch.where(valid, z, torch.zeros_like(z))
     rx, ry = _pixel_rays(intrinsics, h, w)
-    t = calib_to_pose(calib.float())
-    rot, trans = t[:, :3, :3, None, None], t[:, :3, 3, None, None]  # [N,3,3,1,1], [N,3,1,1]
+    rot, trans = _calib_rot_trans(calib)
+    rot, trans = rot[..., None, None], trans[..., None, None]  # [N,3,3,1,1], [N,3,1,1]
     cam = (rx * z - trans[:, 0], ry * z - trans[:, 1], z - trans[:, 2])  # p_C - t, [N,H,W] each
     if out is None:
         out = torch.empty((n, 3, h, w), dtype=torch.float32, device=depth.device)
@@ -365,11 +378,8 @@ def plane_depth(
     nothing stood on the table (what stands on it lands where its ray meets the table)."""
     import torch
 
-    from anyview.nn.pose import calib_to_pose
-
     rx, ry = _pixel_rays(intrinsics, height, width)
-    t = calib_to_pose(calib.float())
-    rot, trans = t[:, :3, :3], t[:, :3, 3]
+    rot, trans = _calib_rot_trans(calib)
     # A point at z-depth d on the pixel's ray is p_C = d r with r = (rx, ry, 1); in the base
     # frame p_B = R^T (d r - t), so its height is d (R^T r)_z - (R^T t)_z, where (R^T x)_z is x
     # against R's third column.

@@ -658,7 +658,7 @@ def _with_point_map_box(cfg: TrainConfig, policy_name: str, task: str | None) ->
     lifted = policy_name in ("cal_dp", "cal_fp") and cfg.policy.cal_input == "lifted"
     if policy_name != "pm_dp" and not lifted:
         return cfg
-    from anyview.policies.pm_dp.configuration import with_box
+    from anyview.nn.point_maps import with_box
 
     p = cfg.policy
     extra = dict(p.extra or {})

@@ -156,6 +156,11 @@ def _episodes(
             yield pending.popleft().get()
 
 
+def progress_note(seed: int, failed: int) -> str:
+    """The progress bar's note: integers as integers (tqdm's own postfix writes 5000000 as 5e+6)."""
+    return f"seed={int(seed)}, failed={int(failed)}"
+
+
 def generate(
     task: str,
     episodes: int,
@@ -237,7 +242,7 @@ def generate(
                 writer.root.attrs["last_tried_seed"] = s  # merge: every seed of this shard up to here was tried
                 done += 1
                 bar.update(1)
-                bar.set_postfix(seed=s, failed=len(failed))
+                bar.set_postfix_str(progress_note(s, len(failed)))
                 if done >= episodes:
                     break
         finally:

@@ -289,8 +289,8 @@ def lifted_probe(policy, ds, feats: np.ndarray, keep: np.ndarray, target: np.nda
     """Linear probes of the grasp position from [image features, calibration] and from the
     keypoints of the newest first frame lifted onto the table plane (the store's task
     workspace box scales them; policy.extra's box when set)."""
+    from anyview.nn.point_maps import with_box
     from anyview.policies.cal_dp.modeling import crop_frames, lift_box, lifted_keypoints
-    from anyview.policies.pm_dp.configuration import with_box
     from anyview.sim.tasks import TASKS
 
     pc = policy.config

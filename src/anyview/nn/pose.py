@@ -6,14 +6,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from anyview.geometry import quat_to_mat_entries
+from anyview.geometry import quat_to_mat_torch as quat_to_mat
 
-
-def quat_to_mat(q: Tensor) -> Tensor:
-    """Rotation matrices [..., 3, 3] of quaternions [..., 4] ``[w, x, y, z]`` (normalised here)."""
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    r = torch.stack(quat_to_mat_entries(*q.unbind(-1)), dim=-1)
-    return r.view(*q.shape[:-1], 3, 3)
+__all__ = ["calib_to_pose", "quat_to_mat", "rot6d_to_mat"]
 
 
 def calib_to_pose(calib: Tensor) -> Tensor:

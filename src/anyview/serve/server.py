@@ -8,7 +8,10 @@ of a single-threaded evaluator (``--threads``, default 1: bit-identical to ``any
 Safety, in the order a connection meets it:
   * the bind address: 127.0.0.1 unless ``--host`` says otherwise;
   * the token (``--token-file``): checked in the HTTP handshake (``Authorization: Bearer``),
-    so a connection without it is answered 401 and never gets a session or reaches a parser;
+    so a connection without it is answered 401 and never gets a session or reaches a parser.
+    Off loopback a server always has one: without ``--token-file`` it makes a random token,
+    prints it once and writes it to a 0600 file (:func:`new_token_file`) whose path it prints;
+    only an explicit ``--no-auth`` serves anyone who reaches the port;
   * ``--max-sessions``: a full server answers 503;
   * message size: a message over ``--max-message-bytes`` gets an error reply and the session
     goes on; the transport refuses a frame over 4x that outright (closing with 1009), so a
@@ -24,6 +27,8 @@ import hmac
 import ipaddress
 import itertools
 import logging
+import os
+import secrets
 import signal
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -46,6 +51,7 @@ class ServeConfig:
     host: str = "127.0.0.1"
     port: int = 8000
     token_file: str | None = None
+    no_auth: bool = False  # off loopback without token_file: serve anyone (else a token is generated)
     estimator: str | None = None
     device: str = "auto"  # auto: cuda when there is one, else cpu
     threads: int = 1  # torch intra-op threads of the model thread (the evaluator uses 1)
@@ -68,6 +74,28 @@ def read_token(path: str | Path) -> str:
         raise BadConfigError(f"--token-file {p}: the token must be one word of at least 16 characters "
                              "(e.g. `python -c 'import secrets; print(secrets.token_urlsafe(32))' > FILE`)")  # fmt: skip
     return token
+
+
+def token_dir() -> Path:
+    """Where generated tokens are written: ``$ANYVIEW_HOME`` or ``~/.anyview``."""
+    return Path(os.environ.get("ANYVIEW_HOME") or Path.home() / ".anyview")
+
+
+def new_token_file() -> tuple[str, Path]:
+    """A random token (32 bytes, URL-safe) and the new file holding it, readable by this user only
+    (created 0600, never overwriting one: the name carries this process's id)."""
+    token = secrets.token_urlsafe(32)
+    d = token_dir()
+    try:
+        d.mkdir(mode=0o700, parents=True, exist_ok=True)
+        path = d / f"serve-{os.getpid()}.token"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as e:
+        raise BadConfigError(f"cannot write a token file under {d} ({e.strerror or e}); pass --token-file, "
+                             "or set ANYVIEW_HOME to a writable folder") from None  # fmt: skip
+    with os.fdopen(fd, "w") as f:
+        f.write(token + "\n")
+    return token, path
 
 
 def default_message_limit(spec: ObservationSpec) -> int:
@@ -214,6 +242,8 @@ def run(cfg: ServeConfig) -> int:
             raise BadConfigError(f"{name} must be >= 1, got {v}")
     if cfg.max_message_bytes is not None and cfg.max_message_bytes < 1024:
         raise BadConfigError(f"--max-message-bytes must be >= 1024, got {cfg.max_message_bytes}")
+    if cfg.no_auth and cfg.token_file:
+        raise BadConfigError("--no-auth and --token-file contradict each other: pass one")
     token = read_token(cfg.token_file) if cfg.token_file else None
     device = ("cuda" if torch.cuda.is_available() else "cpu") if cfg.device == "auto" else cfg.device
     if device.startswith("cuda") and not torch.cuda.is_available():
@@ -221,9 +251,13 @@ def run(cfg: ServeConfig) -> int:
     torch.set_num_threads(cfg.threads)
     served = load_served(cfg.checkpoint, cfg.estimator, device, cfg.n_action_steps, cfg.use_ema)
     limit = cfg.max_message_bytes or default_message_limit(served.spec)
-    server = PolicyServer(served, token, limit, cfg.max_sessions)
+    generated = None
     if token is None and not is_loopback(cfg.host):
-        log.warning("listening on %s without --token-file: anyone who reaches this port can drive the robot", cfg.host)
+        if cfg.no_auth:
+            log.warning("listening on %s with --no-auth: anyone who reaches this port can drive the robot", cfg.host)
+        else:  # secure by default: off this machine, a token nobody chose is better than none
+            token, generated = new_token_file()
+    server = PolicyServer(served, token, limit, cfg.max_sessions)
 
     def ready(addrs: list) -> None:
         urls = ", ".join(f"ws://{h}:{p}" if ":" not in h else f"ws://[{h}]:{p}" for h, p in addrs)
@@ -231,6 +265,9 @@ def run(cfg: ServeConfig) -> int:
               f"horizon {served.horizon}, {served.spec.image_size} px) on {urls}; "
               f"{'token required' if token else 'no token'}; messages up to {limit} bytes; "
               f"{device}, {cfg.threads} thread(s)", flush=True)  # fmt: skip
+        if generated is not None:  # printed once, after the banner (whose first line tools parse)
+            print(f"anyview serve: no --token-file off loopback, so a new token was made: {token}\n"
+                  f"anyview serve: it is in {generated} (mode 0600); clients pass --token-file {generated}", flush=True)  # fmt: skip
 
     try:
         asyncio.run(server.serve(cfg.host, cfg.port, ready))
@@ -243,7 +280,7 @@ def run_cli(args) -> int:
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="anyview serve: %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)
     return run(ServeConfig(
-        checkpoint=args.checkpoint, host=args.host, port=args.port, token_file=args.token_file, estimator=args.estimator,
+        checkpoint=args.checkpoint, host=args.host, port=args.port, token_file=args.token_file, no_auth=args.no_auth, estimator=args.estimator,
         device=args.device, threads=args.threads, n_action_steps=args.n_action_steps,
         max_message_bytes=args.max_message_bytes, max_sessions=args.max_sessions, use_ema=not args.no_ema,
     ))  # fmt: skip

@@ -1,7 +1,8 @@
 """The robosuite side of the simulator: one MuJoCo scene (table, Franka Panda, task objects).
 
-:class:`TaskEnv` is a robosuite ``ManipulationEnv`` whose model and reset come from an anyview
-:class:`~anyview.sim.tasks.base.Task`. :class:`Scene` is the small view of that simulation the
+:class:`TaskEnv` is a robosuite ``ManipulationEnv`` whose model comes from an anyview task (any
+:class:`SceneContents`: :class:`~anyview.sim.tasks.base.Task` is one; the tasks import this
+module, so it names them only by that shape). :class:`Scene` is the small view of that simulation the
 tasks and the free-view environment use: poses read and written in the robot base frame.
 """
 
@@ -10,16 +11,13 @@ from __future__ import annotations
 import sys
 import types
 from collections import OrderedDict
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import mujoco
 import numpy as np
 
 from anyview import geometry as geo
 from anyview.sim.meshes import decimate_visual_meshes
-
-if TYPE_CHECKING:
-    from anyview.sim.tasks.base import Task
 
 FREE_CAMERA = "anyview_free"
 
@@ -65,10 +63,20 @@ def osc_absolute_config() -> dict:
     return cfg
 
 
+class SceneContents(Protocol):
+    """What :class:`TaskEnv` reads of a task: the table, and the objects it adds to the arena."""
+
+    table_size: tuple[float, float, float]
+    table_friction: tuple[float, float, float]
+    table_height: float
+
+    def build(self, arena) -> list: ...
+
+
 class TaskEnv(ManipulationEnv):
     """robosuite environment assembled from an anyview task (no cameras, no observables)."""
 
-    def __init__(self, task: Task, mesh_max_faces: int | None = 2000):
+    def __init__(self, task: SceneContents, mesh_max_faces: int | None = 2000):
         self.task = task
         self.mesh_max_faces = mesh_max_faces
         super().__init__(

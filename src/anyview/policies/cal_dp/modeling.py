@@ -38,13 +38,20 @@ from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError, UnknownNameError
 from anyview.geometry import plane_depth
 from anyview.nn.encoders import SmallCNN, crop_windows
+from anyview.nn.point_maps import (
+    POINT_MAP_DEFAULTS,
+    expected_points,
+    number,
+    point_map,
+    pool_point_map,
+    scale_points,
+    workspace_box,
+)
 from anyview.nn.pose import quat_to_mat
 from anyview.nn.unet1d import FilmCache, UnetCondCache
 from anyview.policies.base import PolicyConfig
 from anyview.policies.dp.modeling import DiffusionPolicy
 from anyview.policies.objectives import randn
-from anyview.policies.pm_dp.configuration import PM_DEFAULTS, _number, workspace_box
-from anyview.policies.pm_dp.modeling import expected_points, point_map, pool_point_map, scale_points
 
 NOISE_SCHEDULES = ("constant", "curriculum")
 CAL_MODES = ("standard", "from_scratch", "no_freeze", "random_input")
@@ -55,10 +62,10 @@ CAL_INPUTS = {"quat": 7, "rot6d": 9, "lifted": 7}  # the twin's input width per 
 
 def lift_box(config: PolicyConfig) -> tuple[tuple[float, ...], tuple[float, ...], float, float]:
     """(box lo, box hi, plane z, clip) of ``cal_input="lifted"`` from ``policy.extra``, checked."""
-    extra = {**PM_DEFAULTS, **dict(config.extra or {})}
+    extra = {**POINT_MAP_DEFAULTS, **dict(config.extra or {})}
     lo, hi = workspace_box(extra, "cal_input=lifted")
-    plane_z = lo[2] if extra["pm_plane_z"] is None else _number(extra["pm_plane_z"])
-    clip = _number(extra["pm_clip"])
+    plane_z = lo[2] if extra["pm_plane_z"] is None else number(extra["pm_plane_z"])
+    clip = number(extra["pm_clip"])
     if not math.isfinite(plane_z) or not clip > 0:
         raise BadConfigError(
             f"policy.extra.pm_plane_z must be a number and pm_clip a number > 0, got {extra['pm_plane_z']!r}, {extra['pm_clip']!r}"

@@ -34,60 +34,18 @@ import math
 from dataclasses import dataclass
 
 from anyview.errors import BadConfigError
+from anyview.nn.point_maps import POINT_MAP_DEFAULTS, number, workspace_box
 from anyview.policies.base import PolicyConfig
 
 KEYPOINT_MODES = ("xyz", "xyz+uv")
 DEPTH_SOURCES = ("sensor", "plane")
-PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, "pm_box_lo": None, "pm_box_hi": None, "pm_clip": 1.0,
-                     "pm_depth": "sensor", "pm_plane_z": None}  # fmt: skip
+PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, **POINT_MAP_DEFAULTS, "pm_depth": "sensor"}
 ENCODERS = ("small_cnn", "resnet18_gn")
 
 
 @dataclass
 class PointMapDiffusionConfig(PolicyConfig):
     policy: str = "pm_dp"
-
-
-def _number(v) -> float:
-    """``v`` as a float, NaN if it is not a number (so one range check refuses both)."""
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return float("nan")
-
-
-def _box(name: str, v) -> tuple[float, float, float]:
-    try:
-        t = tuple(float(x) for x in v)
-    except (TypeError, ValueError):
-        t = ()
-    if len(t) != 3:
-        raise BadConfigError(f"policy.extra.{name} must be 3 numbers (base frame, metres), got {v}")
-    return t  # type: ignore[return-value]
-
-
-def workspace_box(extra: dict, who: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """(lo, hi) of the point-map box ``pm_box_lo`` / ``pm_box_hi`` in ``extra``, checked; ``who``
-    (the policy needing it) names it in the error."""
-    if extra.get("pm_box_lo") is None or extra.get("pm_box_hi") is None:
-        raise BadConfigError(
-            f"{who} needs the workspace box policy.extra.pm_box_lo/pm_box_hi "
-            "(`anyview train` fills them from the store's task workspace)"
-        )
-    lo, hi = _box("pm_box_lo", extra["pm_box_lo"]), _box("pm_box_hi", extra["pm_box_hi"])
-    if not all(a < b for a, b in zip(lo, hi)):
-        raise BadConfigError(f"policy.extra.pm_box_lo {list(lo)} must be below pm_box_hi {list(hi)} on every axis")
-    return lo, hi
-
-
-def with_box(extra: dict | None, lo, hi) -> dict:
-    """``extra`` with ``pm_box_lo`` / ``pm_box_hi`` set to ``lo`` / ``hi`` (a task's workspace)
-    where they are unset; explicit values stay."""
-    out = dict(extra or {})
-    for key, v in (("pm_box_lo", lo), ("pm_box_hi", hi)):
-        if out.get(key) is None:
-            out[key] = [float(x) for x in v]
-    return out
 
 
 @dataclass(frozen=True)
@@ -118,7 +76,7 @@ class PointMapSettings:
         if not isinstance(s["pm_relative"], bool):
             raise BadConfigError(f"policy.extra.pm_relative must be true or false, got {s['pm_relative']!r}")
         lo, hi = workspace_box(s, "pm_dp")
-        clip = _number(s["pm_clip"])
+        clip = number(s["pm_clip"])
         if not clip > 0:
             raise BadConfigError(f"policy.extra.pm_clip must be a number > 0, got {s['pm_clip']!r}")
         if config.encoder not in ENCODERS:
@@ -133,7 +91,7 @@ class PointMapSettings:
             raise BadConfigError(
                 f"policy.extra.pm_depth must be one of {', '.join(DEPTH_SOURCES)}, got {s['pm_depth']!r}"
             )
-        plane_z = lo[2] if s["pm_plane_z"] is None else _number(s["pm_plane_z"])
+        plane_z = lo[2] if s["pm_plane_z"] is None else number(s["pm_plane_z"])
         if not math.isfinite(plane_z):
             raise BadConfigError(
                 f"policy.extra.pm_plane_z must be a number (base frame, metres), got {s['pm_plane_z']!r}"

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
-from torch.nn import functional as F
 
 from anyview.data.background import BackgroundRemoval
 from anyview.data.dataset import Normalizer
@@ -48,9 +47,9 @@ from anyview.nn.encoders import (
     newest_frames,
     shift_intrinsics,
 )
-from anyview.nn.unet1d import ConditionalUnet1D
+from anyview.nn.point_maps import expected_points, expected_uv, pool_point_map, scale_points_
 from anyview.policies.base import PolicyConfig
-from anyview.policies.dp.modeling import DiffusionPolicy, make_objective
+from anyview.policies.dp.modeling import DiffusionPolicy
 from anyview.policies.objectives import randn
 from anyview.policies.pm_dp.configuration import PointMapSettings
 
@@ -59,68 +58,6 @@ IN_CHANNELS = 7  # RGB, scaled XYZ, validity
 # The gripper's tool point (base frame, metres) [B, 3], put into the batch by the policy for the
 # end-effector-centred variant: the newest state's xyz, un-normalised.
 ORIGIN_KEY = "pm_origin"
-
-
-# ---------------------------------------------------------------- the point map
-
-
-def point_map(depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor, Tensor]:
-    """Base-frame points [N,3,H,W] (metres) and validity [N,1,H,W] of depth images [N,1,H,W]
-    (metres, 0 = no reading), intrinsics [N,4] and calibrations [N,7] (``T_cam_from_base``)."""
-    if depth.dim() != 4 or depth.shape[1] != 1:
-        raise ValueError(f"depth must be [N,1,H,W], got {tuple(depth.shape)}")
-    return depth_to_point_map(depth, intrinsics, calib)
-
-
-def scale_points(
-    xyz: Tensor, valid: Tensor, lo: Tensor, hi: Tensor, clip: float = 1.0, origin: Tensor | None = None
-) -> Tensor:
-    """Points [N,3,H,W] scaled by the box ``lo..hi`` [3]: without ``origin`` the box onto
-    [-1, 1]^3; with ``origin`` [N,3], ``(p - origin) / (hi - lo)``. Clamped to [-clip, clip],
-    0 where invalid."""
-    return scale_points_(xyz.clone(), valid, lo, hi, clip, origin)
-
-
-def scale_points_(
-    xyz: Tensor, valid: Tensor, lo: Tensor, hi: Tensor, clip: float = 1.0, origin: Tensor | None = None
-) -> Tensor:
-    """:func:`scale_points` in place on ``xyz`` (which may be a view into the encoder's input)."""
-    lo, hi = lo.view(1, 3, 1, 1), hi.view(1, 3, 1, 1)
-    if origin is None:
-        xyz.sub_((lo + hi) * 0.5).div_((hi - lo) * 0.5)
-    else:
-        xyz.sub_(origin.view(-1, 3, 1, 1)).div_(hi - lo)
-    return xyz.clamp_(-clip, clip).masked_fill_(~valid, 0.0)
-
-
-def pool_point_map(xyz: Tensor, valid: Tensor, size: tuple[int, int]) -> tuple[Tensor, Tensor]:
-    """The mean point of each cell's valid pixels [N,3,h,w] and whether the cell has one
-    [N,1,h,w], on the ``size`` grid (adaptive average pooling; exact blocks where it divides)."""
-    m = valid.to(xyz.dtype)
-    count = F.adaptive_avg_pool2d(m, size)
-    total = F.adaptive_avg_pool2d(xyz * m, size)
-    ok = count > 0
-    return torch.where(ok, total / count.clamp_min(1e-12), torch.zeros_like(total)), ok
-
-
-def expected_points(logits: Tensor, xyz: Tensor, ok: Tensor) -> Tensor:
-    """Keypoints [N,K,3]: the expected point of cell points ``xyz`` [N,3,h,w] under each softmax
-    attention map of ``logits`` [N,K,h,w], renormalised over the cells where ``ok`` [N,1,h,w].
-    An image without a valid cell gives 0."""
-    n, k = logits.shape[:2]
-    flat_ok = ok.flatten(2)  # [N,1,hw]
-    flat_ok = flat_ok | ~flat_ok.any(dim=-1, keepdim=True)  # none valid: plain softmax, points are 0
-    attn = logits.flatten(2).masked_fill(~flat_ok, float("-inf")).softmax(dim=-1)  # [N,K,hw]
-    return attn @ xyz.flatten(2).transpose(1, 2)  # [N,K,3]
-
-
-def expected_uv(logits: Tensor) -> Tensor:
-    """The image-plane keypoints [N, 2K] of :class:`~anyview.nn.encoders.SpatialSoftmax`."""
-    n, k, h, w = logits.shape
-    attn = logits.flatten(2).softmax(dim=-1).view(n, k, h, w)
-    ys = torch.linspace(-1.0, 1.0, h, device=logits.device, dtype=attn.dtype)
-    xs = torch.linspace(-1.0, 1.0, w, device=logits.device, dtype=attn.dtype)
-    return torch.cat([(attn.sum(dim=2) * xs).sum(dim=-1), (attn.sum(dim=3) * ys).sum(dim=-1)], dim=-1)
 
 
 class PointMapKeypoints(nn.Module):

@@ -1,6 +1,6 @@
 """Pictures of what pm_dp sees: one frame's point map, and its keypoints drawn into a rollout.
 
-    python -m anyview.policies.pm_dp.picture --checkpoint RUN --seed 100000 --out DIR
+    python -m anyview.evaluation.point_map_picture --checkpoint RUN --seed 100000 --out DIR
 
 writes ``DIR/point_map.png`` (the frame, its base-frame point map as colour — x red, y green,
 z blue, each scaled by the policy's workspace box — and the validity mask) and
@@ -30,7 +30,7 @@ CYAN, RED = (0, 230, 255), (255, 40, 40)
 
 def point_map_image(policy, obs: dict) -> np.ndarray:
     """[frame | point map as colour | validity], each upscaled to 256 px wide, uint8 HxWx3."""
-    from anyview.policies.pm_dp.modeling import point_map
+    from anyview.nn.point_maps import point_map
 
     enc = policy.obs_encoder.frame_encoder
     batch = history_batch([obs], obs["calib"])
@@ -38,7 +38,7 @@ def point_map_image(policy, obs: dict) -> np.ndarray:
     lo, hi = enc.box_lo.view(1, 3, 1, 1), enc.box_hi.view(1, 3, 1, 1)
     colour = ((xyz - lo) / (hi - lo)).clamp(0, 1).masked_fill(~valid, 0.0)[0].permute(1, 2, 0).numpy()
     scale = max(1, 256 // obs["rgb"].shape[1])
-    up = lambda a: np.kron(a, np.ones((scale, scale, 1), a.dtype))  # noqa: E731
+    up = lambda a: np.kron(a, np.ones((scale, scale, 1), a.dtype))
     tiles = [
         annotate(np.ascontiguousarray(up(obs["rgb"])), "rgb"),
         annotate(np.ascontiguousarray(up((colour * 255).astype(np.uint8))), "xyz (base frame)"),
