@@ -209,6 +209,36 @@ def _not_implemented(name: str):
     return run
 
 
+# The arguments several commands take with one meaning, defined once: `_add(s, "--workers", ...)`
+# adds one, and keyword arguments replace the shared ones (a command's own default, say).
+SHARED: dict[str, dict] = {
+    "dataset": {"help": "a .zarr store"},
+    "--view-space": {"default": "default", "help": "the task's view space to draw cameras from (default: %(default)s)"},
+    "--image-size": {"type": int, "default": 64, "help": "square image size in pixels (default: %(default)s)"},
+    "--workers": {
+        "type": int,
+        "default": 2,
+        "help": "simulation processes, one torch thread each; results are the same for any number (default: %(default)s)",
+    },
+    "--checkpoint": {"required": True, "help": "a run folder or checkpoint (.pt) from `anyview train`"},
+    "--estimator": {
+        "help": "a calibration-estimator run (`anyview train --policy calib_est`) that estimates the calibration from "
+        "the frames and the robot state (eval: with --calib estimated; serve: for sessions that reset with calib "
+        "'estimated')"
+    },
+    "--n-action-steps": {
+        "type": int,
+        "default": 8,
+        "help": "actions of each predicted chunk executed before predicting again (default: %(default)s)",
+    },
+    "--no-ema": {"action": "store_true", "help": "run the raw weights instead of the EMA weights"},
+}
+
+
+def _add(s: argparse.ArgumentParser, name: str, **kw) -> None:
+    s.add_argument(name, **{**SHARED[name], **kw})
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="anyview", description="Free-view robot manipulation: benchmark, policies, evaluation.")
     p.add_argument("--version", action="version", version=f"anyview {anyview.__version__}")
@@ -225,11 +255,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--task", required=True, help="task name (see `anyview tasks`), or all: one row of --cols views per task")
     s.add_argument("--out", required=True, help="output PNG path")
-    s.add_argument("--view-space", default="default", help="the task's view space to draw cameras from (default: default)")
+    _add(s, "--view-space")
     s.add_argument("--n", type=int, default=16, help="number of viewpoints (default: 16)")
     s.add_argument("--cols", type=int, default=4, help="tiles per row (default: 4)")
     s.add_argument("--seed", type=int, default=0, help="first episode seed; seeds seed..seed+n-1 are drawn (default: 0)")
-    s.add_argument("--image-size", type=int, default=128, help="rendered frame size in pixels (default: 128)")
+    _add(s, "--image-size", default=128)
     s.add_argument("--scale", type=int, default=2, help="integer upscaling of each tile in the PNG (default: 2)")
     s.add_argument("--no-axes", action="store_true", help="do not draw the calibration axes")
     s.set_defaults(func=cmd_gallery)
@@ -243,10 +273,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", help="task name (see `anyview tasks`)")
     s.add_argument("--episodes", type=int, help="number of successful episodes to store")
     s.add_argument("--out", required=True, help="output store, a path ending in .zarr (a folder with --all-tasks)")
-    s.add_argument("--image-size", type=int, default=64, help="square image size in pixels (default: 64)")
-    s.add_argument("--workers", type=int, default=2, help="simulation processes; the output is the same for any number (default: 2)")
+    _add(s, "--image-size")
+    _add(s, "--workers")
     s.add_argument("--seed", type=int, default=0, help="first scene seed; seeds are tried in order from it (default: 0)")
-    s.add_argument("--view-space", default="default", help="the task's view space to draw cameras from (default: default)")
+    _add(s, "--view-space")
     s.add_argument("--resume", action="store_true", help="continue an interrupted store made with the same arguments")
     s.add_argument("--shard", help="i/N: try only seeds seed+i+k*N, for cluster jobs; join with `anyview merge`")
     s.add_argument("--canonical-view", action="store_true",
@@ -266,14 +296,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_merge)
 
     s = sub.add_parser("info", help="summarise a dataset", description="Episodes, frames, shapes, success rate and view space of a store (validated on open).")
-    s.add_argument("dataset", help="a .zarr store")
+    _add(s, "dataset")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=cmd_info)
 
     s = sub.add_parser("view", help="render a dataset episode to MP4/GIF, or first frames to PNG",
                        description="MP4/GIF: the episode's RGB (with the base frame's axes drawn at the gripper through the "
                        "stored calibration) beside its depth. PNG: a grid of the first frames of --grid episodes from --episode on.")  # fmt: skip
-    s.add_argument("dataset", help="a .zarr store")
+    _add(s, "dataset")
     s.add_argument("--episode", type=int, default=0, help="episode index (default: 0)")
     s.add_argument("--out", required=True, help="output .mp4, .gif or .png")
     s.add_argument("--grid", type=int, default=16, help="PNG only: number of episodes in the grid (default: 16)")
@@ -330,12 +360,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--calib-noise", type=float, default=0.0, help="std of Gaussian noise added to the 7-D calibration the "
                    "policy is given, fixed per episode (paper Tables 9-11; default: 0)")  # fmt: skip
     s.add_argument("--view-space", help="evaluate in this view space of the task (default: the training store's)")
-    s.add_argument("--n-action-steps", type=int, default=8, help="actions of each predicted chunk executed before "
-                   "predicting again (default: 8)")  # fmt: skip
-    s.add_argument("--workers", type=int, default=2, help="rollout processes, one torch thread each (default: 2)")
+    _add(s, "--n-action-steps")
+    _add(s, "--workers")
     s.add_argument("--videos", type=int, default=0, help="write MP4s of the first K episodes (default: 0)")
     s.add_argument("--image-size", type=int, help="expert/random only: image size (policies use their own)")
-    s.add_argument("--no-ema", action="store_true", help="use the raw weights instead of the EMA weights")
+    _add(s, "--no-ema")
     s.add_argument("--sampler", choices=("ddim", "ddpm", "euler"), help="sample with this instead of the trained "
                    "setting: ddim or ddpm for diffusion policies, euler for flow policies (default: as trained)")  # fmt: skip
     s.add_argument("--inference-steps", type=int, help="DDIM or Euler integration steps (default: as trained; DDPM "
@@ -343,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--calib", default="exact", choices=("exact", "estimated"), help="what calibration the policy is "
                    "told: the simulator's exact one (plus --calib-noise), or --estimator's estimate from the frames and "
                    "the robot state, with no calibration given (default: exact)")  # fmt: skip
-    s.add_argument("--estimator", help="with --calib estimated: a calibration-estimator run (`anyview train --policy calib_est`)")
+    _add(s, "--estimator")
     s.add_argument("--in-sample", action="store_true", help="diagnostic: evaluate on the training store's own scenes, its validation episodes among them "
                    "(every seed must be one of its seeds, e.g. --seed 0); the generalisation gap against unseen seeds. "
                    "eval_info.json records in_sample: true")  # fmt: skip
@@ -367,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dp-steps", type=int, default=d.dp_steps, help=f"DP training steps (default: {d.dp_steps})")
     s.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help=f"evaluation episodes per row (default: {d.eval_episodes})")
     s.add_argument("--videos", type=int, default=d.videos, help=f"videos of the first K evaluation episodes per row (default: {d.videos})")
-    s.add_argument("--workers", type=int, default=d.workers, help=f"simulation processes (default: {d.workers})")
+    _add(s, "--workers", default=d.workers)
     s.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="training overrides for both policies, after the cpu preset")
     s.set_defaults(func=cmd_demo)
 
@@ -423,7 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
         "are decoded again and compared with the store before OUT gets its name; their PSNR is printed. "
         "docs/lerobot.md describes the layout.",
     )
-    s.add_argument("dataset", help="a .zarr store")
+    _add(s, "dataset")
     s.add_argument("--format", default="lerobot", choices=("lerobot", "folder"), help="lerobot (default): "
                    "LeRobotDataset v3.0; folder: the recordings layout `anyview import` reads (docs/real_robot.md)")  # fmt: skip
     s.add_argument("--out", required=True, help="output folder (must not exist)")
@@ -452,7 +481,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="benchmark folder (shared by suites: their common jobs run once)")
     s.add_argument("--tasks", help="comma-separated subset of the suite's tasks (default: all of the suite's)")
     s.add_argument("--methods", help="comma-separated subset of the suite's methods (default: all of the suite's)")
-    s.add_argument("--workers", type=int, default=2, help="simulation processes for generate and eval (default: 2)")
+    _add(s, "--workers")
     s.add_argument("--threads", type=int, default=None, help="torch threads per training, passed as threads=N (how a "
                    "job runs, not part of its hash; e.g. 1 for each of two benchmarks side by side on 2 cores) "
                    "(default: the preset's)")  # fmt: skip
@@ -471,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--token-file a random token is made, printed and written to a 0600 file (under $ANYVIEW_HOME, default "
         "~/.anyview) unless --no-auth. Stop with Ctrl-C.",
     )
-    s.add_argument("--checkpoint", required=True, help="a checkpoint (.pt) or run folder from `anyview train`")
+    _add(s, "--checkpoint")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1, this machine only; "
                    "0.0.0.0 for every interface: a token is then required, --token-file's or a generated one)")  # fmt: skip
     s.add_argument("--port", type=int, default=8000, help="TCP port (default: 8000; 0 picks a free one, printed at start)")
@@ -479,17 +508,16 @@ def build_parser() -> argparse.ArgumentParser:
                    "it as `Authorization: Bearer <token>`")  # fmt: skip
     s.add_argument("--no-auth", action="store_true", help="off loopback without --token-file, serve anyone who "
                    "reaches the port (default: generate a token; loopback never needs one)")  # fmt: skip
-    s.add_argument("--estimator", help="a calibration-estimator run (`anyview train --policy calib_est`) for sessions "
-                   "that reset with calib 'estimated'")  # fmt: skip
+    _add(s, "--estimator")
     s.add_argument("--device", default="auto", help="torch device of the policy: auto (cuda if present, default), cpu, cuda, cuda:N")
     s.add_argument("--threads", type=int, default=1, help="torch CPU threads of the model (default: 1, as `anyview eval`: "
                    "the same actions bit for bit)")  # fmt: skip
-    s.add_argument("--n-action-steps", type=int, default=8, help="actions of each chunk executed before predicting "
-                   "again; a reset may ask for another (default: 8)")  # fmt: skip
+    _add(s, "--n-action-steps", help="actions of each chunk executed before predicting again; a reset may ask for "
+         "another (default: %(default)s)")  # fmt: skip
     s.add_argument("--max-message-bytes", type=int, help="larger messages get an error reply, frames over 4x this "
                    "close the connection (default: 4x the largest valid infer, at least 1 MiB)")  # fmt: skip
     s.add_argument("--max-sessions", type=int, default=32, help="connections served at once; more are refused (default: 32)")
-    s.add_argument("--no-ema", action="store_true", help="serve the raw weights instead of the EMA weights")
+    _add(s, "--no-ema")
     s.add_argument("--quiet", action="store_true", help="log warnings only (default: every session opened and closed)")
     s.set_defaults(func=_lazy("anyview.serve.server"))
 
@@ -500,7 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--dtype, no optimiser state), OUT/config.yaml, OUT/loss_curve.png and OUT/release.json (source checkpoint, step, "
         "git commit). `anyview eval --checkpoint OUT` and `anyview serve --checkpoint OUT` read the folder in float32.",
     )
-    s.add_argument("--checkpoint", required=True, help="a run folder or checkpoint (.pt) from `anyview train`")
+    _add(s, "--checkpoint")
     s.add_argument("--out", required=True, help="the release folder, e.g. releases/pm_dp-pick_cube")
     s.add_argument("--dtype", default="float16", help="weights' storage type: float16 (default, half the size), bfloat16 or float32")
     s.set_defaults(func=_lazy("anyview.release"))
