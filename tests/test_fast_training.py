@@ -184,8 +184,10 @@ def test_cpu_fast_preset_is_the_cpu_preset_with_its_own_keys(tmp_path, monkeypat
     (tmp_path / "a.yaml").write_text("base: b\nlr: 1.0\npolicy:\n  crop: 40\n")
     (tmp_path / "b.yaml").write_text("base: a\n")
     (tmp_path / "c.yaml").write_text("base: cpu\npolicy:\n  crop: 40\n")
-    real = T.preset_path
-    monkeypatch.setattr(T, "preset_path", lambda name: tmp_path / f"{name}.yaml" if name in {"a", "b", "c"} else real(name))
+    import anyview.train.config as C
+
+    real = C.preset_path
+    monkeypatch.setattr(C, "preset_path", lambda name: tmp_path / f"{name}.yaml" if name in {"a", "b", "c"} else real(name))
     with pytest.raises(BadConfigError, match="its own base"):
         T.load_preset("a")
     c = T.load_preset("c")

@@ -143,6 +143,6 @@ def test_no_policy_imports_another_policys_private_names():
 
 
 def test_only_what_trains_imports_the_trainer():
-    allowed = {"anyview.train", "anyview.cli", "anyview.demo"} | {m for m in MODULES if _under(m, "anyview.benchmark")}
-    users = sorted(m for m in MODULES if "anyview.train" in GRAPH[m] and m not in allowed)
+    allowed = {"anyview.cli", "anyview.demo"} | {m for m in MODULES if _under(m, "anyview.benchmark") or _under(m, "anyview.train")}
+    users = sorted(m for m in MODULES if any(_under(dep, "anyview.train") for dep in GRAPH[m]) and m not in allowed)
     assert users == []
