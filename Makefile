@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install demo test test-all bench clean lerobot-env test-lerobot
+.PHONY: install demo test coverage test-all bench clean lerobot-env test-lerobot
 
 # torch goes in first, pinned to the CPU wheel a CPU machine carries (unpinned, pip would
 # fetch a multi-GB CUDA build); a torch already in .venv (e.g. a CUDA build) is kept.
@@ -25,11 +25,18 @@ demo: $(STAMP)
 	@echo "wrote outputs/demo/viewpoints.png: each task from 4 random free-view cameras, base-frame axes drawn through each calibration"
 	$(BIN)/anyview demo --out outputs/demo
 
+# One pytest worker per core (TEST_WORKERS=1 for one process); --dist loadfile keeps each test
+# file in one worker, so its module fixtures (tiny stores, trained runs) are built once.
+TEST_WORKERS ?= auto
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -m "not slow" -n $(TEST_WORKERS) --dist loadfile
+
+# `make test` with the line coverage of src/anyview (terminal summary, and coverage.json).
+coverage: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow" -n $(TEST_WORKERS) --dist loadfile --cov=anyview --cov-report=term --cov-report=json:coverage.json
 
 test-all: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # LeRobot 0.4.4, the newest release for Python 3.11, in a venv of its own: its pins (torch<2.11,
 # torchvision<0.26) clash with ours. Only the `lerobot` tests use it (tests/test_lerobot.py: an
