@@ -70,3 +70,39 @@ def test_bad_view_spaces_are_refused(kwargs):
 def test_bad_box_is_refused():
     with pytest.raises(BadConfigError):
         Box((1.0, 0.0, 0.0), (0.0, 1.0, 1.0))
+
+
+def test_wide_space_spans_its_ranges_around_every_workspace():
+    from anyview.sim.camera import Shell
+    from anyview.sim.tasks import TASKS
+
+    for name, cls in TASKS.items():
+        task = cls()
+        vs = task.spaces()["wide"]
+        vs.validate(task.workspace)  # every extreme camera sees the workspace centre
+        rng = np.random.default_rng(1)
+        cams = [vs.sample(rng, 64, 64) for _ in range(500)]
+        rel = np.array([c.position for c in cams]) - task.workspace.center
+        dist = np.linalg.norm(rel, axis=1)
+        az = np.degrees(np.arctan2(rel[:, 1], rel[:, 0]))
+        el = np.degrees(np.arcsin(rel[:, 2] / dist))
+        fovy = np.array([c.fovy for c in cams])
+        assert 0.7 - 1e-9 <= dist.min() and dist.max() <= 2.5 + 1e-9, name
+        assert -120 - 1e-9 <= az.min() < -100 and 100 < az.max() <= 120 + 1e-9, name  # beside it, never behind
+        assert 10 - 1e-9 <= el.min() < 15 and 70 < el.max() <= 75 + 1e-9, name
+        assert 20 <= fovy.min() < 25 and 55 < fovy.max() <= 60, name
+        # aimed near the workspace: the optical axis passes within the jitter of its centre
+        offs = np.array([c.target for c in cams]) - task.workspace.center
+        assert np.all(np.abs(offs) <= np.asarray(vs.target_jitter) + 1e-12), name
+    with pytest.raises(BadConfigError, match="shell"):
+        Shell(center=(0, 0, 0), azimuth=(10, -10), elevation=(0, 10), distance=(1, 2))
+
+
+def test_the_other_spaces_are_unchanged_by_wide():
+    # `wide` is added beside the task's own spaces; those keep their boxes (the generation
+    # tests pin their cameras bit for bit)
+    from anyview.sim.tasks import TASKS
+
+    spaces = TASKS["pick_cube"]().spaces()
+    assert set(spaces) >= {"default", "paper", "fixed", "wide", "y0.5", "y1", "y2"}
+    assert all(type(r).__name__ == "Box" for n, vs in spaces.items() if n != "wide" for r in vs.boxes)

@@ -1,8 +1,9 @@
 """View spaces: where a free-view camera may stand, where it looks, and how wide it sees.
 
-A view space is a union of axis-aligned boxes of camera positions in the robot base frame
-(the paper's "camera random position range"), a look-at target with uniform jitter, and a
-range of vertical fields of view. Sampling one gives a :class:`Camera`: its intrinsics and
+A view space is a union of regions of camera positions in the robot base frame — axis-aligned
+boxes (the paper's "camera random position range") or spherical shells around the workspace
+(:class:`Shell`: azimuth, elevation and distance ranges, the ``wide`` space) — a look-at target
+with uniform jitter, and a range of vertical fields of view. Sampling one gives a :class:`Camera`: its intrinsics and
 ``T_cam_from_base`` in the conventions of :mod:`anyview.geometry`.
 """
 
@@ -49,6 +50,57 @@ class Box:
 
 
 @dataclass(frozen=True)
+class Shell:
+    """Camera positions around ``center`` (base frame, metres): azimuth about the base z axis
+    from +x (the side of the table facing the robot; +-180 is behind the robot), elevation
+    above the horizontal plane through ``center``, and distance from it, each drawn uniformly
+    from its range (degrees, degrees, metres)."""
+
+    center: tuple[float, float, float]
+    azimuth: tuple[float, float]
+    elevation: tuple[float, float]
+    distance: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        (a0, a1), (e0, e1), (d0, d1) = self.azimuth, self.elevation, self.distance
+        if not (-180.0 <= a0 <= a1 <= 180.0 and -90.0 <= e0 <= e1 <= 90.0 and 0.0 < d0 <= d1):
+            raise BadConfigError(
+                f"a shell needs -180 <= azimuth lo <= hi <= 180, -90 <= elevation lo <= hi <= 90 and "
+                f"0 < distance lo <= hi; got {self.azimuth}, {self.elevation}, {self.distance}"
+            )
+
+    def point(self, azimuth: float, elevation: float, distance: float) -> np.ndarray:
+        a, e = np.radians(azimuth), np.radians(elevation)
+        return np.asarray(self.center, dtype=np.float64) + distance * np.array(
+            [np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)]
+        )
+
+    @property
+    def volume(self) -> float:
+        """The sector's volume (m^3): weighs it against a view space's other regions."""
+        (a0, a1), (e0, e1), (d0, d1) = self.azimuth, self.elevation, self.distance
+        return float(np.radians(a1 - a0) * (np.sin(np.radians(e1)) - np.sin(np.radians(e0))) * (d1**3 - d0**3) / 3.0)
+
+    @property
+    def center_point(self) -> np.ndarray:
+        """The camera position at the middle of every range."""
+        return self.point(*(float(np.mean(r)) for r in (self.azimuth, self.elevation, self.distance)))
+
+    def corners(self) -> np.ndarray:
+        """The extreme positions (every combination of the ranges' ends, and the middle azimuth)."""
+        az = (self.azimuth[0], float(np.mean(self.azimuth)), self.azimuth[1])
+        return np.array([self.point(a, e, d) for a in az for e in self.elevation for d in self.distance])
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        a, e, d = (rng.uniform(*r) for r in (self.azimuth, self.elevation, self.distance))
+        return self.point(a, e, d)
+
+
+def region_center(region: Box | Shell) -> np.ndarray:
+    return region.center_point if isinstance(region, Shell) else region.center
+
+
+@dataclass(frozen=True)
 class Camera:
     """One sampled free-view camera."""
 
@@ -84,7 +136,7 @@ class ViewSpace:
     """Where free-view cameras are drawn from. All lengths in metres, the robot base frame."""
 
     name: str
-    boxes: tuple[Box, ...]
+    boxes: tuple[Box | Shell, ...]  # the regions of camera positions
     target: tuple[float, float, float]
     target_jitter: tuple[float, float, float] = (0.05, 0.05, 0.05)  # half-widths, uniform
     fovy: tuple[float, float] = (40.0, 50.0)  # degrees, uniform in [lo, hi]
@@ -125,7 +177,7 @@ class ViewSpace:
         jitter = np.asarray(self.target_jitter)
         targets = [np.asarray(self.target) + s * jitter for s in itertools.product((-1, 1), repeat=3)]
         for box in self.boxes:
-            for eye in np.vstack([box.corners(), box.center[None]]):
+            for eye in np.vstack([box.corners(), region_center(box)[None]]):
                 if workspace.contains(eye):
                     raise BadConfigError(
                         f"view space {self.name!r}: camera position {np.round(eye, 3).tolist()} "
@@ -160,3 +212,27 @@ def fixed_view(default: ViewSpace) -> ViewSpace:
         name="fixed", boxes=(Box(lo=c, hi=c),), target=tuple(default.target), target_jitter=(0.0, 0.0, 0.0),
         fovy=(f, f), description=f"one camera: the centre of the default box, its target, fovy {f:g} deg",
     )  # fmt: skip
+
+
+# The ``wide`` space of every task (issue 35): cameras all around the workspace except behind
+# the robot, low to steep, near to far, narrow lens to wide, each aimed near the workspace.
+WIDE_AZIMUTH = (-120.0, 120.0)
+WIDE_ELEVATION = (10.0, 75.0)
+WIDE_DISTANCE = (0.7, 2.5)
+WIDE_FOVY = (20.0, 60.0)
+
+
+def wide_view(workspace: Box) -> ViewSpace:
+    """The ``wide`` space around ``workspace``: azimuth +-120 deg from the front, elevation 10-75
+    deg, 0.7-2.5 m from the workspace centre, fovy 20-60 deg, aimed at the centre jittered by a
+    fifth of the workspace's half-size."""
+    c = tuple(float(v) for v in workspace.center)
+    jitter = tuple(float(v) for v in 0.2 * (np.asarray(workspace.hi) - np.asarray(workspace.lo)) / 2.0)
+    return ViewSpace(
+        name="wide",
+        boxes=(Shell(center=c, azimuth=WIDE_AZIMUTH, elevation=WIDE_ELEVATION, distance=WIDE_DISTANCE),),
+        target=c, target_jitter=jitter, fovy=WIDE_FOVY,
+        description="all around the workspace but behind the robot (azimuth +-120 deg), elevation 10-75 deg, "
+        "0.7-2.5 m from its centre, fovy 20-60 deg",
+    )  # fmt: skip
+

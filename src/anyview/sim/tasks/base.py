@@ -9,7 +9,7 @@ from typing import ClassVar
 import numpy as np
 
 from anyview import geometry as geo
-from anyview.sim.camera import Box, ViewSpace, fixed_view
+from anyview.sim.camera import Box, ViewSpace, fixed_view, wide_view
 from anyview.sim.scene import Scene
 
 
@@ -52,9 +52,10 @@ class Task(abc.ABC):
         """Named view spaces; must include ``default``."""
 
     def spaces(self) -> dict[str, ViewSpace]:
-        """Every view space of the task: its own and the one-camera ``fixed`` one."""
+        """Every view space of the task: its own, the one-camera ``fixed`` one and ``wide``
+        (all around its workspace: :func:`~anyview.sim.camera.wide_view`)."""
         own = self.view_spaces()
-        return {**own, "fixed": fixed_view(own["default"])}
+        return {**own, "fixed": fixed_view(own["default"]), "wide": wide_view(self.workspace)}
 
     @abc.abstractmethod
     def build(self, arena) -> list:
