@@ -18,7 +18,7 @@ store() {  # task view_space episodes -> the imported store's path
 job() {  # name policy store task eval-view-space overrides...
   local name=$1 policy=$2 s=$3 task=$4 view=$5; shift 5
   local run=$L/$name-${TARGET:-next_event}  # the target in the run's name
-  anyview train --policy $policy --dataset $s --out $run --preset cpu --max-steps 6400 threads=2 \
+  anyview train --policy $policy --dataset $s --out $run --preset cpu --max-steps 6400 threads=${THREADS:-2} \
     policy.aux_demo_target=${TARGET:-next_event} "$@"
   [ -f $run/eval_dev/eval_info.json ] || anyview eval --checkpoint $run --task $task --episodes 50 \
     --seed 100000 --view-space $view --workers 2 --videos 2 --out $run/eval_dev
