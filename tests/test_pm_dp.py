@@ -378,3 +378,82 @@ def test_train_two_steps_and_evaluate_one_episode(tmp_path):
     pm = iio.imread(tmp_path / "pic" / "point_map.png")
     assert pm.ndim == 3 and pm.shape[1] > 2 * pm.shape[0]  # three tiles side by side
     assert (tmp_path / "pic" / "keypoints.mp4").stat().st_size > 0 and (tmp_path / "pic" / "keypoints.png").exists()
+
+
+# ---------------------------------------------------------------- the workspace view (issue 35)
+
+
+def _cameras(eyes, fovy: float, size: int):
+    cams = [Camera(np.asarray(e, dtype=np.float64), np.array([0.55, 0.0, 0.1]), fovy, size, size) for e in eyes]
+    intr = torch.tensor(np.stack([c.intrinsics for c in cams]), dtype=torch.float32)
+    calib = torch.tensor(np.stack([c.calib for c in cams]), dtype=torch.float32)
+    return intr, calib
+
+
+def test_the_workspace_window_frames_the_workspace_at_one_scale():
+    from anyview.nn.workspace_view import box_corners, project_points, window_intrinsics, workspace_windows
+
+    lo, hi = torch.tensor(LO), torch.tensor(HI)
+    # near and wide, far and narrow, to the side: the workspace fills 1/margin of every window
+    intr, calib = _cameras([[1.0, 0.0, 0.6], [2.6, 0.4, 1.6], [0.5, -1.1, 0.9]], 50.0, 64)
+    intr[1, :2] *= 2.5  # a narrow lens
+    left, top, side = workspace_windows(intr, calib, lo, hi, margin=1.25)
+    uv, z = project_points(box_corners(lo, hi), window_intrinsics(intr, left, top, side, 64), calib)
+    assert (z > 0).all() and (uv >= 0).all() and (uv <= 63).all()
+    extent = torch.maximum(uv[..., 0].amax(1) - uv[..., 0].amin(1), uv[..., 1].amax(1) - uv[..., 1].amin(1))
+    torch.testing.assert_close(extent, torch.full((3,), 64 / 1.25), atol=1e-3, rtol=0)
+    # the windows' intrinsics are the pinhole model of the resampled pixels: a point projects to
+    # the output pixel whose centre samples it
+    u_src, _ = project_points(torch.tensor([[0.55, 0.0, 0.1]]), intr, calib)
+    u_out, _ = project_points(torch.tensor([[0.55, 0.0, 0.1]]), window_intrinsics(intr, left, top, side, 64), calib)
+    k = (side / 64)[:, None]
+    corner = torch.stack([left, top], dim=1)
+    torch.testing.assert_close(corner - 0.5 + (u_out[:, 0] + 0.5) * k, u_src[:, 0], atol=1e-3, rtol=0)
+
+
+def test_the_workspace_view_keeps_exact_points_and_normalises_the_scale():
+    from anyview.nn.point_maps import point_map
+    from anyview.nn.workspace_view import workspace_view
+
+    lo, hi = torch.tensor(LO), torch.tensor(HI)
+    size = 48
+    # the same direction, 1 m and 2 m from the workspace: the table fills 4x fewer pixels from afar
+    d = np.array([0.75, 0.3, 0.6]) / np.linalg.norm([0.75, 0.3, 0.6])
+    centre = np.array([0.55, 0.0, 0.1])
+    intr, calib = _cameras([centre + 1.0 * d, centre + 2.0 * d], 45.0, size)
+    depth = geo.plane_depth(intr, calib, size, size, TABLE_TOP_Z)[:, None]
+    xyz, valid = point_map(depth, intr, calib)
+    rgb = torch.randint(0, 256, (2, 3, size, size), dtype=torch.uint8)
+    rgb2, xyz2, valid2 = workspace_view(rgb, xyz, valid, intr, calib, lo, hi)
+    assert rgb2.dtype == torch.uint8 and xyz2.shape == xyz.shape and valid2.dtype == torch.bool
+    for i in range(2):  # every output point is one of the frame's own lifted points, bit for bit
+        src = xyz[i].flatten(1).T[valid[i].flatten()]
+        out = xyz2[i].flatten(1).T[valid2[i].flatten()]
+        assert len(out) > 0.5 * size * size
+        assert (out[:, None] == src[None]).all(-1).any(1).all()
+    def gap(p, ok):  # mean distance of the two views' points at the same pixel, on the workspace
+        inside = ((p >= lo.view(1, 3, 1, 1) - 1e-6) & (p <= hi.view(1, 3, 1, 1) + 1e-6)).all(1) & ok[:, 0]
+        both = inside[0] & inside[1]
+        return float((p[0] - p[1]).norm(dim=0)[both].mean()), int(both.sum())
+
+    before, n_before = gap(xyz, valid)
+    after, n_after = gap(xyz2, valid2)
+    assert n_after > 2 * n_before  # the far view's workspace now fills as many pixels as the near one's
+    # ... and each pixel sees about the same table point (15 cm apart before, 7 cm after; what is
+    # left is perspective, the near camera's stronger foreshortening, which no crop removes)
+    assert after < 0.6 * before, (after, before)
+
+
+def test_pm_dp_with_the_workspace_view_trains_and_refuses_bad_settings():
+    policy = build(extra={"pm_view": "workspace"})
+    enc = policy.obs_encoder.frame_encoder
+    assert enc.view == "workspace" and "view=workspace" in repr(enc)
+    batch = make_batch()
+    a = predict(policy, batch)
+    assert a.shape == (B, HORIZON, 9) and torch.isfinite(a).all()
+    assert not torch.equal(a, predict(build(), batch))  # the same weights, another input
+    losses = fit_one_batch(build(extra={"pm_view": "workspace"}, crop=28), make_batch(), 60, 3e-3)
+    assert losses[-1] < losses[0] / 3, (losses[0], losses[-1])
+    for extra, msg in (({"pm_view": "canonical"}, "pm_view"), ({"pm_view": "workspace", "pm_view_margin": 0.5}, "margin")):
+        with pytest.raises(BadConfigError, match=msg):
+            build(extra=extra)

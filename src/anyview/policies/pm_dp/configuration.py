@@ -21,6 +21,11 @@ it is, as for the STN baselines), e.g. ``anyview train --policy pm_dp ... policy
   calibration (objects on the table land where their rays meet it);
 - ``pm_plane_z`` (unset: ``pm_box_lo``'s z, the workspace's floor, which is the table top in
   every task): the plane's height in the base frame, metres.
+- ``pm_view`` (``camera``): ``workspace`` resamples every frame, its RGB and its point map, to
+  the square window around the workspace box's projection through the told calibration
+  (:mod:`anyview.nn.workspace_view`), ``pm_view_margin`` (1.1) times the projection's longer side:
+  every camera, near or far, wide lens or narrow, then shows the workspace at one place and about
+  one scale; ``camera`` keeps the camera's own framing.
 
 Of the shared fields, pm_dp reads DP's (encoder small_cnn | resnet18_gn, encoder_dim, crop,
 n_obs_images, the UNet and the DDPM/DDIM settings), ``background_removal`` with its box, and
@@ -39,7 +44,9 @@ from anyview.policies.base import PolicyConfig
 
 KEYPOINT_MODES = ("xyz", "xyz+uv")
 DEPTH_SOURCES = ("sensor", "plane")
-PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, **POINT_MAP_DEFAULTS, "pm_depth": "sensor"}
+VIEWS = ("camera", "workspace")
+PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, **POINT_MAP_DEFAULTS, "pm_depth": "sensor",
+                     "pm_view": "camera", "pm_view_margin": 1.1}  # fmt: skip
 ENCODERS = ("small_cnn", "resnet18_gn")
 
 
@@ -57,6 +64,8 @@ class PointMapSettings:
     clip: float
     depth: str = "sensor"
     plane_z: float = 0.0  # with depth == "plane"
+    view: str = "camera"
+    view_margin: float = 1.1
 
     @property
     def uv(self) -> bool:
@@ -96,4 +105,9 @@ class PointMapSettings:
             raise BadConfigError(
                 f"policy.extra.pm_plane_z must be a number (base frame, metres), got {s['pm_plane_z']!r}"
             )
-        return cls(s["pm_keypoints"], s["pm_relative"], lo, hi, clip, s["pm_depth"], plane_z)
+        if s["pm_view"] not in VIEWS:
+            raise BadConfigError(f"policy.extra.pm_view must be one of {', '.join(VIEWS)}, got {s['pm_view']!r}")
+        margin = number(s["pm_view_margin"])
+        if not margin >= 1.0:
+            raise BadConfigError(f"policy.extra.pm_view_margin must be a number >= 1, got {s['pm_view_margin']!r}")
+        return cls(s["pm_keypoints"], s["pm_relative"], lo, hi, clip, s["pm_depth"], plane_z, s["pm_view"], margin)

@@ -48,6 +48,7 @@ from anyview.nn.encoders import (
     shift_intrinsics,
 )
 from anyview.nn.point_maps import expected_points, expected_uv, pool_point_map, scale_points_
+from anyview.nn.workspace_view import workspace_view
 from anyview.policies.base import PolicyConfig
 from anyview.policies.dp.modeling import DiffusionPolicy
 from anyview.policies.objectives import randn
@@ -131,6 +132,7 @@ class PointMapEncoder(nn.Module):
         self.relative = settings.relative
         self.clip = float(settings.clip)
         self.depth_source, self.plane_z = settings.depth, float(settings.plane_z)
+        self.view, self.view_margin = settings.view, float(settings.view_margin)
         self.out_dim: int = int(backbone.out_dim)
         self.register_buffer("box_lo", torch.tensor(settings.box_lo, dtype=torch.float32), persistent=False)
         self.register_buffer("box_hi", torch.tensor(settings.box_hi, dtype=torch.float32), persistent=False)
@@ -150,6 +152,8 @@ class PointMapEncoder(nn.Module):
         n, _, h, w = rgb.shape
         if self.depth_source == "plane":  # no sensor: where each pixel's ray meets the table
             depth = plane_depth(intrinsics, calib, h, w, self.plane_z)[:, None]
+        if self.view == "workspace":
+            return self._workspace_input(rgb, depth, intrinsics, calib, origin)
         if self.crop is not None:
             # Crop first, then lift: a crop is the same camera with a shifted principal point, so
             # the crop's points are the full map's points under the window (the same bits), for a
@@ -163,6 +167,24 @@ class PointMapEncoder(nn.Module):
         x[:, :3].copy_(rgb).mul_(scale).add_(self.rgb_shift)
         xyz, valid = depth_to_point_map(depth, intrinsics, calib, out=x[:, 3:6])
         scale_points_(xyz, valid, self.box_lo, self.box_hi, self.clip, origin if self.relative else None)
+        x[:, 6:] = valid
+        return x
+
+    def _workspace_input(
+        self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor, origin: Tensor | None
+    ) -> Tensor:
+        """:meth:`preprocess` with ``pm_view: workspace``: lift at the source resolution, resample
+        colour and points to the workspace window, then the usual crop."""
+        xyz, valid = depth_to_point_map(depth, intrinsics, calib)
+        rgb, xyz, valid = workspace_view(rgb, xyz, valid, intrinsics, calib, self.box_lo, self.box_hi, self.view_margin)
+        if self.crop is not None:
+            corners = self.crop.windows(*rgb.shape[:1], *rgb.shape[-2:])
+            rgb, xyz, valid = (self.crop.crop_at(t, corners) for t in (rgb, xyz, valid))
+        x = torch.empty((rgb.shape[0], IN_CHANNELS, *rgb.shape[-2:]), dtype=torch.float32, device=rgb.device)
+        scale = self.rgb_scale_u8 if rgb.dtype == torch.uint8 else self.rgb_scale
+        x[:, :3].copy_(rgb).mul_(scale).add_(self.rgb_shift)
+        x[:, 3:6].copy_(xyz)
+        scale_points_(x[:, 3:6], valid, self.box_lo, self.box_hi, self.clip, origin if self.relative else None)
         x[:, 6:] = valid
         return x
 
@@ -181,7 +203,7 @@ class PointMapEncoder(nn.Module):
 
     def extra_repr(self) -> str:
         plane = f", plane_z={self.plane_z}" if self.depth_source == "plane" else ""
-        return f"relative={self.relative}, clip={self.clip}, depth={self.depth_source}{plane}"
+        return f"relative={self.relative}, clip={self.clip}, depth={self.depth_source}{plane}, view={self.view}"
 
 
 class PointMapObsEncoder(nn.Module):
