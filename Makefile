@@ -55,10 +55,30 @@ $(LEROBOT_STAMP):
 	$(LEROBOT_VENV)/bin/python -m pip install --quiet lerobot==0.4.4
 	touch $(LEROBOT_STAMP)
 
-lerobot-env: $(LEROBOT_STAMP)
+# Then anyview and its LeRobot env plug-in (integrations/lerobot_env_anyview: `lerobot-eval
+# --env.type=anyview`, tests/test_lerobot_env.py), both editable, on LeRobot's own torch, NumPy 2
+# and pyarrow 26: anyview goes in --no-deps, after its dependencies as pyproject.toml lists them
+# (read at build time, so the list cannot drift) less three: torch (LeRobot's; its pin is
+# LeRobot's to make), pyarrow (anyview's <26 only guards NumPy 1) and robosuite, which goes in
+# --no-deps with the two of its dependencies LeRobot lacks (numba, scipy): it pins numpy<2
+# through mink 0.0.5, and pip would meet that by downgrading LeRobot's NumPy. anyview never
+# imports mink (nor qpsolvers, pytest, opencv-python: LeRobot's opencv-python-headless serves),
+# and its episodes come out bit for bit the same on NumPy 2.2 as on 1.26.
+LEROBOT_ANYVIEW_STAMP := $(LEROBOT_VENV)/.anyview-stamp
+LEROBOT_ANYVIEW_REQS := $(LEROBOT_VENV)/anyview-requirements.txt
+$(LEROBOT_ANYVIEW_STAMP): $(LEROBOT_STAMP) pyproject.toml integrations/lerobot_env_anyview/pyproject.toml
+	$(LEROBOT_VENV)/bin/python -c "import tomllib; deps = tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']; print('\n'.join(d for d in deps if not d.startswith(('torch', 'pyarrow', 'robosuite'))))" > $(LEROBOT_ANYVIEW_REQS)
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet -r $(LEROBOT_ANYVIEW_REQS) 'numba>=0.49.1' 'scipy>=1.2.3'
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet --no-deps robosuite==1.5.2
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet --no-deps -e .
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet -e integrations/lerobot_env_anyview
+	$(LEROBOT_VENV)/bin/python -c "import lerobot_env_anyview, robosuite, mujoco, numpy; print('lerobot_env_anyview: ok, numpy', numpy.__version__)"
+	touch $(LEROBOT_ANYVIEW_STAMP)
 
-test-lerobot: $(STAMP) $(LEROBOT_STAMP)
-	$(BIN)/python -m pytest -q -m lerobot tests/test_lerobot.py
+lerobot-env: $(LEROBOT_ANYVIEW_STAMP)
+
+test-lerobot: $(STAMP) $(LEROBOT_ANYVIEW_STAMP)
+	$(BIN)/python -m pytest -q -m lerobot tests/test_lerobot.py tests/test_lerobot_env.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/sim_speed.py --out outputs/bench/sim_speed.json
