@@ -95,7 +95,7 @@ def test_wide_space_spans_its_ranges_around_every_workspace():
         offs = np.array([c.target for c in cams]) - task.workspace.center
         assert np.all(np.abs(offs) <= np.asarray(vs.target_jitter) + 1e-12), name
     with pytest.raises(BadConfigError, match="shell"):
-        Shell(center=(0, 0, 0), azimuth=(10, -10), elevation=(0, 10), distance=(1, 2))
+        Shell(around=(0, 0, 0), azimuth=(10, -10), elevation=(0, 10), distance=(1, 2))
 
 
 def test_the_other_spaces_are_unchanged_by_wide():

@@ -154,3 +154,18 @@ def test_crop_resize_intrinsics_moves_every_projection_with_the_pixels():
     big, small = geo.intrinsics_from_fovy(45, 64, 64), geo.intrinsics_from_fovy(45, 32, 32)
     np.testing.assert_allclose(geo.crop_resize_intrinsics(big, 0, 0, 64, 64, 32, 32), small, atol=1e-12)
     np.testing.assert_allclose(geo.crop_resize_intrinsics(intr, 0, 0, 640, 480, 640, 480), intr)
+
+
+def test_torch_projection_is_the_numpy_one():
+    import torch
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform([0.3, -0.3, 0.0], [0.8, 0.3, 0.3], (20, 3))
+    eyes = [[1.3, 0.2, 0.6], [0.4, -1.1, 0.9]]
+    exts = [geo.pose_inv(geo.look_at(np.array(e), np.array([0.55, 0.0, 0.1]))) for e in eyes]
+    intr = np.array([[60.0, 62.0, 31.5, 30.5], [40.0, 40.0, 20.0, 24.0]])
+    uv, z = geo.project_base_points_torch(torch.tensor(pts), torch.tensor(intr), torch.tensor(np.stack([geo.pose_to_calib(t) for t in exts])))
+    for i, t in enumerate(exts):
+        uv_np, z_np = geo.project_base_points(pts, t, intr[i])
+        np.testing.assert_allclose(uv[i].numpy(), uv_np, atol=2e-3)
+        np.testing.assert_allclose(z[i].numpy(), z_np, atol=1e-5)

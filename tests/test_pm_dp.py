@@ -391,7 +391,8 @@ def _cameras(eyes, fovy: float, size: int):
 
 
 def test_the_workspace_window_frames_the_workspace_at_one_scale():
-    from anyview.nn.workspace_view import box_corners, project_points, window_intrinsics, workspace_windows
+    from anyview.geometry import project_base_points_torch as project_points
+    from anyview.nn.workspace_view import box_corners, window_intrinsics, workspace_windows
 
     lo, hi = torch.tensor(LO), torch.tensor(HI)
     # near and wide, far and narrow, to the side: the workspace fills 1/margin of every window

@@ -302,6 +302,21 @@ def _calib_rot_trans(calib: Tensor) -> tuple[Tensor, Tensor]:
     return quat_to_mat_torch(c[..., 3:]), c[..., :3]
 
 
+def project_base_points_torch(points: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor, Tensor]:
+    """Torch, batched: :func:`project_base_points` of base-frame points [P, 3] (or [N, P, 3])
+    through intrinsics [N, 4] and calibrations [N, 7]: pixel coordinates [N, P, 2] and z-depth
+    [N, P] (points behind the camera project through z clamped to 1e-6; check the depth)."""
+    import torch
+
+    rot, trans = _calib_rot_trans(calib)
+    pts = points.float().expand(rot.shape[0], -1, -1) if points.dim() == 2 else points.float()
+    cam = pts @ rot.transpose(1, 2) + trans[:, None]
+    z = cam[..., 2]
+    fx, fy, cx, cy = (intrinsics.float()[:, i, None] for i in range(4))
+    zs = z.clamp_min(1e-6)
+    return torch.stack([fx * cam[..., 0] / zs + cx, fy * cam[..., 1] / zs + cy], dim=-1), z
+
+
 def _pixel_rays(intrinsics: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
     """Torch: each pixel's ray at z-depth 1 in the camera frame, its x and y [N, H, W] (float32)
     for intrinsics [N, 4]: ``((u - cx) / fx, (v - cy) / fy)``."""

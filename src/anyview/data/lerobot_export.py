@@ -39,6 +39,8 @@ from anyview.data.lerobot_video import VideoCodec, VideoWriter, read_frames, vid
 from anyview.data.store import OBJECT_STATE as STORE_OBJECT_STATE
 from anyview.data.store import has_canonical, object_state_dim, open_store
 
+task_description = lf.task_description  # the export's name for it (tests, older callers)
+
 MB = 1024**2
 ANYVIEW_JSON = "meta/anyview.json"
 NEVER = "export never overwrites: choose another --out or delete it"
@@ -91,13 +93,6 @@ def build_features(cams: list[Camera], h: int, w: int, k_obj: int | None) -> dic
     if k_obj is not None:
         f[lf.OBJECT_STATE] = {"dtype": "float32", "shape": [k_obj], "names": None}
     return {**f, **{k: dict(v) for k, v in lf.DEFAULT_FEATURES.items()}}
-
-
-def task_description(task: str | None) -> str:
-    """The task string LeRobot policies are told: the registered task's description."""
-    from anyview.sim.tasks import TASKS  # a registry lookup; loads no simulator
-
-    return TASKS[task].description if task in TASKS else str(task or "unknown task")
 
 
 # ---------------------------------------------------------------- file writers
@@ -250,7 +245,7 @@ def export_lerobot(store: str | Path, out: str | Path, repo_id: str | None = Non
     cams, k_obj = cameras_of(root), object_state_dim(root)
     features = build_features(cams, h, w, k_obj)
     schema = lf.data_schema(features)
-    task = task_description(attrs.get("task"))
+    task = lf.task_description(attrs.get("task"))
 
     # disable=None: no bar when stderr is not a terminal, so a refusal stays one line there.
     bar = tqdm(range(len(ends)), desc="export", unit="ep", disable=True if not progress else None)

@@ -70,6 +70,14 @@ SEED_COLUMN = "anyview/seed"  # per-episode columns of meta/episodes beside LeRo
 SUCCESS_COLUMN = "anyview/success"
 
 
+def task_description(task: str | None) -> str:
+    """The task string LeRobot policies are told (meta/tasks.parquet, and the LeRobot env
+    plug-in at eval): the registered task's description."""
+    from anyview.sim.tasks import TASKS  # a registry lookup; loads no simulator
+
+    return TASKS[task].description if task in TASKS else str(task or "unknown task")
+
+
 def image_key(camera: str) -> str:
     return f"observation.images.{camera}"
 

@@ -21,26 +21,13 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from anyview.geometry import quat_to_mat_torch
+from anyview.geometry import project_base_points_torch
 
 
 def box_corners(lo: Tensor, hi: Tensor) -> Tensor:
     """The 8 corners [8, 3] of the axis-aligned box ``lo..hi`` [3]."""
     idx = torch.tensor([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], device=lo.device)
     return torch.where(idx.bool(), hi.float(), lo.float())
-
-
-def project_points(points: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor, Tensor]:
-    """Pixel coordinates [N, P, 2] and z-depth [N, P] of base-frame points [P, 3] (or [N, P, 3])
-    through intrinsics [N, 4] and calibrations [N, 7] (``T_cam_from_base``)."""
-    c = calib.float()
-    rot, trans = quat_to_mat_torch(c[:, 3:]), c[:, :3]
-    pts = points.float().expand(c.shape[0], -1, -1) if points.dim() == 2 else points.float()
-    cam = pts @ rot.transpose(1, 2) + trans[:, None]
-    z = cam[..., 2]
-    fx, fy, cx, cy = (intrinsics.float()[:, i, None] for i in range(4))
-    zs = z.clamp_min(1e-6)
-    return torch.stack([fx * cam[..., 0] / zs + cx, fy * cam[..., 1] / zs + cy], dim=-1), z
 
 
 def workspace_windows(
@@ -51,7 +38,7 @@ def workspace_windows(
     ``margin`` times the bounding box's longer side (at least ``min_side``). Corners behind the
     camera are left out; a frame that sees none gets the window of its whole image's height
     around the principal point."""
-    uv, z = project_points(box_corners(lo, hi), intrinsics, calib)
+    uv, z = project_base_points_torch(box_corners(lo, hi), intrinsics, calib)
     front = z > 1e-3  # [N, 8]
     big = torch.finfo(uv.dtype).max
     umin = torch.where(front, uv[..., 0], big).amin(1)
@@ -92,8 +79,7 @@ def resample_windows(x: Tensor, left: Tensor, top: Tensor, side: Tensor, size: i
     gx = (2 * u_edge / w - 1)[:, None, :].expand(n, size, size)
     gy = (2 * v_edge / h - 1)[:, :, None].expand(n, size, size)
     grid = torch.stack([gx, gy], dim=-1)
-    src = x.float() if x.dtype != torch.float32 else x
-    out = F.grid_sample(src, grid, mode=mode, padding_mode="zeros", align_corners=False)
+    out = F.grid_sample(x.float(), grid, mode=mode, padding_mode="zeros", align_corners=False)
     if x.dtype == torch.uint8:
         out = out.round().clamp_(0, 255).to(torch.uint8)
     return out

@@ -51,12 +51,12 @@ class Box:
 
 @dataclass(frozen=True)
 class Shell:
-    """Camera positions around ``center`` (base frame, metres): azimuth about the base z axis
-    from +x (the side of the table facing the robot; +-180 is behind the robot), elevation
-    above the horizontal plane through ``center``, and distance from it, each drawn uniformly
+    """Camera positions around the point ``around`` (base frame, metres): azimuth about the base
+    z axis from +x (the side of the table facing the robot; +-180 is behind the robot), elevation
+    above the horizontal plane through ``around``, and distance from it, each drawn uniformly
     from its range (degrees, degrees, metres)."""
 
-    center: tuple[float, float, float]
+    around: tuple[float, float, float]
     azimuth: tuple[float, float]
     elevation: tuple[float, float]
     distance: tuple[float, float]
@@ -71,7 +71,7 @@ class Shell:
 
     def point(self, azimuth: float, elevation: float, distance: float) -> np.ndarray:
         a, e = np.radians(azimuth), np.radians(elevation)
-        return np.asarray(self.center, dtype=np.float64) + distance * np.array(
+        return np.asarray(self.around, dtype=np.float64) + distance * np.array(
             [np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)]
         )
 
@@ -82,8 +82,8 @@ class Shell:
         return float(np.radians(a1 - a0) * (np.sin(np.radians(e1)) - np.sin(np.radians(e0))) * (d1**3 - d0**3) / 3.0)
 
     @property
-    def center_point(self) -> np.ndarray:
-        """The camera position at the middle of every range."""
+    def center(self) -> np.ndarray:
+        """The camera position at the middle of every range (as a box's centre)."""
         return self.point(*(float(np.mean(r)) for r in (self.azimuth, self.elevation, self.distance)))
 
     def corners(self) -> np.ndarray:
@@ -94,10 +94,6 @@ class Shell:
     def sample(self, rng: np.random.Generator) -> np.ndarray:
         a, e, d = (rng.uniform(*r) for r in (self.azimuth, self.elevation, self.distance))
         return self.point(a, e, d)
-
-
-def region_center(region: Box | Shell) -> np.ndarray:
-    return region.center_point if isinstance(region, Shell) else region.center
 
 
 @dataclass(frozen=True)
@@ -177,7 +173,7 @@ class ViewSpace:
         jitter = np.asarray(self.target_jitter)
         targets = [np.asarray(self.target) + s * jitter for s in itertools.product((-1, 1), repeat=3)]
         for box in self.boxes:
-            for eye in np.vstack([box.corners(), region_center(box)[None]]):
+            for eye in np.vstack([box.corners(), box.center[None]]):
                 if workspace.contains(eye):
                     raise BadConfigError(
                         f"view space {self.name!r}: camera position {np.round(eye, 3).tolist()} "
@@ -230,7 +226,7 @@ def wide_view(workspace: Box) -> ViewSpace:
     jitter = tuple(float(v) for v in 0.2 * (np.asarray(workspace.hi) - np.asarray(workspace.lo)) / 2.0)
     return ViewSpace(
         name="wide",
-        boxes=(Shell(center=c, azimuth=WIDE_AZIMUTH, elevation=WIDE_ELEVATION, distance=WIDE_DISTANCE),),
+        boxes=(Shell(around=c, azimuth=WIDE_AZIMUTH, elevation=WIDE_ELEVATION, distance=WIDE_DISTANCE),),
         target=c, target_jitter=jitter, fovy=WIDE_FOVY,
         description="all around the workspace but behind the robot (azimuth +-120 deg), elevation 10-75 deg, "
         "0.7-2.5 m from its centre, fovy 20-60 deg",

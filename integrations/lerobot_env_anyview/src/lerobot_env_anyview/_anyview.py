@@ -24,7 +24,8 @@ IMAGE_KEY = _lf.image_key(CAMERA)  # "observation.images.free_view"
 STATE_KEY = _lf.STATE  # "observation.state"
 ACTION_KEY = _lf.ACTION  # "action"
 STATE_DIM = len(_lf.STATE_NAMES)  # 9: x y z q_w q_x q_y q_z g_left g_right (SPEC §3)
+task_description = _lf.task_description  # the string an export writes into meta/tasks.parquet
 FPS = 10  # SPEC §3's control rate (anyview.sim.scene.CONTROL_FREQ; importing it would load MuJoCo)
 
 __all__ = ["ACTION_KEY", "CAMERA", "FPS", "IMAGE_KEY", "STATE_DIM", "STATE_KEY", "TASK_MAX_STEPS", "AnyviewError",
-           "UnknownNameError"]  # fmt: skip
+           "UnknownNameError", "task_description"]  # fmt: skip

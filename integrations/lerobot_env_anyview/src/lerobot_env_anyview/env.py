@@ -26,7 +26,7 @@ import gymnasium
 from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 
-from lerobot_env_anyview._anyview import CAMERA, TASK_MAX_STEPS
+from lerobot_env_anyview._anyview import CAMERA, TASK_MAX_STEPS, task_description
 
 PACKAGE = "lerobot_env_anyview"
 
@@ -64,12 +64,11 @@ def make_anyview_env(
     An unknown task or view space, or a bad image size, raises anyview's error naming the value.
     """
     from anyview.gym_envs import AnyviewEnv  # builds robosuite / MuJoCo (seconds)
-    from anyview.sim.tasks import TASKS
 
     limit = TASK_MAX_STEPS.get(task) if episode_length is None else int(episode_length)
     env = AnyviewEnv(task, view_space=view_space, image_size=image_size, obs_type="pixels_agent_pos",
                      render_mode=render_mode)  # fmt: skip
-    return AnyviewLeRobotEnv(TimeLimit(env, max_episode_steps=limit), task, TASKS[task].description)
+    return AnyviewLeRobotEnv(TimeLimit(env, max_episode_steps=limit), task, task_description(task))
 
 
 def register_envs() -> None:

@@ -161,14 +161,9 @@ class PointMapEncoder(nn.Module):
             corners = self.crop.windows(n, h, w)
             rgb, depth = self.crop.crop_at(rgb, corners), self.crop.crop_at(depth, corners)
             intrinsics = shift_intrinsics(intrinsics, corners)
-            h, w = rgb.shape[-2:]
-        x = torch.empty((n, IN_CHANNELS, h, w), dtype=torch.float32, device=rgb.device)
-        scale = self.rgb_scale_u8 if rgb.dtype == torch.uint8 else self.rgb_scale
-        x[:, :3].copy_(rgb).mul_(scale).add_(self.rgb_shift)
-        xyz, valid = depth_to_point_map(depth, intrinsics, calib, out=x[:, 3:6])
-        scale_points_(xyz, valid, self.box_lo, self.box_hi, self.clip, origin if self.relative else None)
-        x[:, 6:] = valid
-        return x
+        x = self._with_rgb(rgb)
+        _, valid = depth_to_point_map(depth, intrinsics, calib, out=x[:, 3:6])
+        return self._with_points(x, valid, origin)
 
     def _workspace_input(
         self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor, origin: Tensor | None
@@ -180,10 +175,20 @@ class PointMapEncoder(nn.Module):
         if self.crop is not None:
             corners = self.crop.windows(*rgb.shape[:1], *rgb.shape[-2:])
             rgb, xyz, valid = (self.crop.crop_at(t, corners) for t in (rgb, xyz, valid))
+        x = self._with_rgb(rgb)
+        x[:, 3:6].copy_(xyz)
+        return self._with_points(x, valid, origin)
+
+    def _with_rgb(self, rgb: Tensor) -> Tensor:
+        """A new backbone input [N,7,h,w] with its normalised RGB written; the caller writes the
+        base-frame points (metres) into channels 3-5."""
         x = torch.empty((rgb.shape[0], IN_CHANNELS, *rgb.shape[-2:]), dtype=torch.float32, device=rgb.device)
         scale = self.rgb_scale_u8 if rgb.dtype == torch.uint8 else self.rgb_scale
         x[:, :3].copy_(rgb).mul_(scale).add_(self.rgb_shift)
-        x[:, 3:6].copy_(xyz)
+        return x
+
+    def _with_points(self, x: Tensor, valid: Tensor, origin: Tensor | None) -> Tensor:
+        """``x`` with its points scaled by the workspace box (in place) and its validity channel."""
         scale_points_(x[:, 3:6], valid, self.box_lo, self.box_hi, self.clip, origin if self.relative else None)
         x[:, 6:] = valid
         return x
