@@ -48,6 +48,9 @@ def test_observation_layout(env):
     # the state's tool point is the gripper's grip site, its fingers the finger joints
     np.testing.assert_allclose(obs["state"][:3], env.scene.eef_pose()[:3, 3], atol=1e-6)
     np.testing.assert_allclose(obs["state"][7:], env.scene.finger_qpos(), atol=1e-6)
+    # the joint positions: the arm's 7 angles, then the same two finger joints (SPEC §4 data/joints)
+    assert obs["joints"].shape == (9,) and obs["joints"].dtype == np.float32
+    np.testing.assert_allclose(obs["joints"][7:], obs["state"][7:], atol=1e-7)
     assert (obs["depth"] > 0).mean() > 0.9  # the floor and walls are there; few empty pixels
 
 

@@ -87,6 +87,24 @@ def test_a_generated_store_survives_export_and_import(sim_store, tmp_path):
     for key in ("task", "fps", "view_space", "image_size"):
         assert b.attrs[key] == a.attrs[key]
     assert b.attrs["generator"].endswith("import folder")
+    # The robot's joint positions (data/joints) travel as joints.csv and come back exactly.
+    assert (folder / "episode_000/joints.csv").exists()
+    np.testing.assert_array_equal(b["data/joints"][:], a["data/joints"][:])
+
+
+def test_joint_positions_are_optional_per_recording(tmp_path):
+    src = make_folder(tmp_path / "rec")
+    out = tmp_path / "nojoints.zarr"
+    import_folder(src, out, progress=False)
+    assert "data/joints" not in open_store(out)  # the store opens and trains without them
+    rng = np.random.default_rng(1)
+    for e in (0, 1):
+        np.save(src / f"episode_{e:03d}/joints.npy", rng.uniform(-1, 1, (3, 9)).astype(np.float32))
+    out = tmp_path / "joints.zarr"
+    import_folder(src, out, progress=False)
+    j = open_store(out)["data/joints"][:]
+    assert j.shape == (6, 9) and j.dtype == np.float32
+    np.testing.assert_array_equal(j[3:], np.load(src / "episode_001/joints.npy"))
 
 
 def test_crop_and_resize_keep_the_camera_consistent(sim_store, tmp_path):
@@ -231,6 +249,12 @@ BROKEN = {
     "episode.json seed type": (lambda s: _write(s / "episode_000/episode.json", json.dumps({"seed": "3"})),
                                ["episode_000/episode.json", "'seed'"]),
     "no episodes": (lambda s: [p.rename(s / f"take_{p.name}") for p in sorted(s.glob("episode_*"))], ["rec", "no episode_<N> folders"]),
+    "joints in one episode only": (lambda s: np.save(s / "episode_001/joints.npy", np.zeros((3, 9), np.float32)),
+                                   ["episode_000/joints.npy", "missing", "every episode or none"]),
+    "joints too short": (lambda s: [np.save(s / f"episode_{e:03d}/joints.npy", np.zeros((3 - e, 9), np.float32)) for e in (0, 1)],
+                         ["episode_001/joints.npy", "2 rows", "3 frames"]),
+    "NaN in joints": (lambda s: [np.save(s / f"episode_{e:03d}/joints.npy", np.full((3, 9), np.nan if e else 0.0, np.float32)) for e in (0, 1)],
+                      ["episode_001/joints.npy", "frame 0", "NaN"]),
 }  # fmt: skip
 
 

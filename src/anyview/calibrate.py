@@ -591,6 +591,20 @@ def calibrate(
 
 
 def run_cli(args: argparse.Namespace) -> int:
+    if getattr(args, "markerless", False):
+        board_args = [n for n in ("images", "board", "square", "board_pose", "hand_eye", "intrinsics") if getattr(args, n, None)]
+        if board_args:
+            raise BadConfigError(f"--markerless needs no board: drop --{board_args[0].replace('_', '-')}")
+        from anyview.markerless import run_cli as markerless_cli
+
+        return markerless_cli(args)
+    if getattr(args, "dataset", None) or getattr(args, "recording", None):
+        raise BadConfigError("--dataset and --recording are for --markerless")
+    missing = [f"--{n}" for n in ("images", "board", "square") if getattr(args, n, None) is None]
+    if missing:
+        raise BadConfigError(f"checkerboard calibration needs {', '.join(missing)} (or --markerless --dataset STORE)")
+    if not (args.board_pose or args.hand_eye):
+        raise BadConfigError("checkerboard calibration needs --board-pose or --hand-eye (or --markerless --dataset STORE)")
     board = Board.parse(args.board, args.square)
     result = calibrate(
         args.images, board, board_pose=args.board_pose, hand_eye=args.hand_eye, intrinsics=args.intrinsics,

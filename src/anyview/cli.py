@@ -166,6 +166,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         use_ema=not args.no_ema, sampler=args.sampler, inference_steps=args.inference_steps,
         estimator=args.estimator if args.server else _estimator(args),
         server=args.server, token_file=args.token_file, calib=args.calib, in_sample=args.in_sample,
+        self_frames=args.self_frames,
     )  # fmt: skip
     info = evaluate(cfg, args.out)
     a = info["aggregated"]
@@ -369,9 +370,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "setting: ddim or ddpm for diffusion policies, euler for flow policies (default: as trained)")  # fmt: skip
     s.add_argument("--inference-steps", type=int, help="DDIM or Euler integration steps (default: as trained; DDPM "
                    "always runs all training steps)")  # fmt: skip
-    s.add_argument("--calib", default="exact", choices=("exact", "estimated"), help="what calibration the policy is "
-                   "told: the simulator's exact one (plus --calib-noise), or --estimator's estimate from the frames and "
-                   "the robot state, with no calibration given (default: exact)")  # fmt: skip
+    s.add_argument("--calib", default="exact", choices=("exact", "estimated", "self"), help="what calibration the policy is "
+                   "told: the simulator's exact one (plus --calib-noise), --estimator's estimate from the frames and "
+                   "the robot state, or self: the markerless estimate fitted to the episode's own first --self-frames "
+                   "frames (depth and joint positions), with no calibration given (default: exact)")  # fmt: skip
+    s.add_argument("--self-frames", type=int, default=4, help="--calib self: frames of the episode the markerless "
+                   "fit uses, refitted as each arrives (default: %(default)s)")  # fmt: skip
     _add(s, "--estimator")
     s.add_argument("--in-sample", action="store_true", help="diagnostic: evaluate on the training store's own scenes, its validation episodes among them "
                    "(every seed must be one of its seeds, e.g. --seed 0); the generalisation gap against unseen seeds. "
@@ -402,21 +406,32 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser(
         "calibrate",
-        help="camera calibration from checkerboard images (T_cam_from_base, intrinsics)",
+        help="camera calibration from checkerboard images, or markerless from a store's depth and joint positions",
         description="Detect a checkerboard in every image of --images and estimate the camera's pose in the robot "
         "base frame: with --board-pose the board lies at a known pose in the base frame; with --hand-eye the board "
         "is fixed to the gripper (or the world) and the robot's recorded poses are solved with OpenCV's hand-eye "
         "calibration. Images where the board is not found are listed and skipped. Writes the calibration JSON "
-        "(intrinsics, extrinsics, 7-D calib, reprojection error) that `anyview import` reads.",
+        "(intrinsics, extrinsics, 7-D calib, reprojection error) that `anyview import` reads. With --markerless the "
+        "robot is the target instead: its meshes, posed from each frame's joint positions (data/joints), are "
+        "registered to the depth frames of each episode of --dataset (multi-frame point-to-plane ICP from a coarse "
+        "search); writes OUT.json (per episode: calib, residual_mm, frames, wall_s) and OUT.png.",
     )
-    s.add_argument("--images", required=True, help="folder of board images (.png / .jpg)")
-    s.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6 for a board of 10x7 squares")
-    s.add_argument("--square", required=True, type=float, help="side of one square in metres")
-    g = s.add_mutually_exclusive_group(required=True)
+    s.add_argument("--images", help="folder of board images (.png / .jpg)")
+    s.add_argument("--board", help="inner corners COLSxROWS, e.g. 9x6 for a board of 10x7 squares")
+    s.add_argument("--square", type=float, help="side of one square in metres")
+    g = s.add_mutually_exclusive_group()
     g.add_argument("--board-pose", help='JSON {"T_base_from_board": 4x4}: the board\'s pose in the robot base frame')
     g.add_argument("--hand-eye", help="JSON of the robot's poses per image (board on the gripper or in the world)")
     s.add_argument("--intrinsics", help='JSON {"fx","fy","cx","cy","width","height","dist":[k1,k2,p1,p2,k3]}; '
                    "estimated from the images when absent")  # fmt: skip
+    s.add_argument("--markerless", action="store_true", help="no board: register the robot's posed meshes to the "
+                   "depth frames of --dataset (needs data/joints)")  # fmt: skip
+    s.add_argument("--dataset", help="--markerless: the store whose episodes to calibrate")
+    s.add_argument("--recording", help="--markerless: a recordings folder (docs/real_robot.md) with joints.npy per "
+                   "episode, instead of --dataset")  # fmt: skip
+    s.add_argument("--episodes", help="--markerless: which episodes, e.g. 0,3,5-9 (default: all)")
+    s.add_argument("--frames", type=int, default=4, help="--markerless: frames per episode, spread evenly over it "
+                   "(default: %(default)s)")  # fmt: skip
     s.add_argument("--out", required=True, help="output calibration JSON")
     s.set_defaults(func=_lazy("anyview.calibrate"))
 

@@ -166,6 +166,44 @@ def transform_points(t: ArrayLike, points: ArrayLike) -> Array:
     return p @ t[:3, :3].T + t[:3, 3]
 
 
+def skew(v: ArrayLike) -> Array:
+    """The 3x3 cross-product matrix ``[v]_x`` (``skew(a) @ b == cross(a, b)``)."""
+    x, y, z = np.asarray(v, dtype=np.float64)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def se3_exp(twist: ArrayLike) -> Array:
+    """4x4 pose of a twist ``[w (rotation vector, 3), v (3)]``, rotation first: ``R = exp([w]_x)``,
+    ``t = V(w) v`` with SO(3)'s left Jacobian ``V``. The increment convention of small_gicp's
+    optimisers (``T <- T @ se3_exp(delta)``), which :mod:`anyview.markerless` sums over frames."""
+    a = np.asarray(twist, dtype=np.float64)
+    w, v = a[:3], a[3:]
+    r = quat_to_mat(quat_from_rotvec(w))
+    theta = float(np.linalg.norm(w))
+    if theta < 1e-10:
+        return make_pose(r, r @ v)
+    k = skew(w)
+    jac = np.eye(3) + (1.0 - np.cos(theta)) / theta**2 * k + (theta - np.sin(theta)) / theta**3 * (k @ k)
+    return make_pose(r, jac @ v)
+
+
+def rotation_angle_deg(r_a: ArrayLike, r_b: ArrayLike) -> float:
+    """The angle (degrees) of the rotation between two rotation matrices (or poses' rotations)."""
+    a = np.asarray(r_a, dtype=np.float64)[..., :3, :3]
+    b = np.asarray(r_b, dtype=np.float64)[..., :3, :3]
+    c = (np.trace(a @ b.T) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def task_space_error(t_est: ArrayLike, t_true: ArrayLike, points_base: ArrayLike) -> float:
+    """Mean distance (metres) between base-frame points mapped into the camera through an
+    estimated and the true ``T_cam_from_base``: what a calibration error does to the points a
+    policy works at (e.g. a task's workspace corners and centre)."""
+    p = np.asarray(points_base, dtype=np.float64)
+    d = transform_points(t_est, p) - transform_points(t_true, p)
+    return float(np.linalg.norm(d, axis=-1).mean())
+
+
 def pose_to_calib(t_cam_from_base: ArrayLike) -> Array:
     """The 7-D calibration vector ``[tx, ty, tz, qw, qx, qy, qz]`` of ``T_cam_from_base``."""
     t = np.asarray(t_cam_from_base, dtype=np.float64)

@@ -10,6 +10,9 @@ The folder layout (docs/real_robot.md has the full description and an example tr
         depth/000000.png ...  16-bit PNGs, z-depth in millimetres, 0 = invalid, aligned to rgb
         states.npy            [T, 9] (or states.csv): x y z qw qx qy qz g_left g_right
         actions.npy           [T, 9] (or actions.csv): the commanded targets, same layout
+        joints.npy            optional: [T, J] (or joints.csv): the robot's joint positions per frame
+                              (Panda: 7 arm angles in radians, then the 2 finger joints in metres);
+                              every episode or none (markerless calibration needs them)
         calibration.json      optional: this episode's camera, instead of SRC/calibration.json
         episode.json          optional: {"seed": int, "success": bool}
 
@@ -107,6 +110,41 @@ def _read_csv(path: Path) -> np.ndarray:
     if not rows:
         _fail(path, "holds no rows")
     return np.asarray(rows, dtype=np.float64)
+
+
+def table_path(episode: Path, name: str) -> Path | None:
+    """``name.npy`` or ``name.csv`` of an episode, None when it has neither (both: refused)."""
+    found = [episode / f"{name}{s}" for s in (".npy", ".csv") if (episode / f"{name}{s}").exists()]
+    if len(found) > 1:
+        _fail(episode, f"has both {name}.npy and {name}.csv; keep one")
+    return found[0] if found else None
+
+
+def _load_table(path: Path) -> np.ndarray:
+    if path.suffix == ".csv":
+        return _read_csv(path)
+    try:
+        a = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        _fail(path, f"is not a readable .npy array ({e})")
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        _fail(path, f"has dtype {a.dtype}, expected numbers")
+    return a
+
+
+def read_joints(episode: Path) -> tuple[np.ndarray, Path] | None:
+    """The episode's joint positions ``joints.npy`` / ``joints.csv`` as float32 [T, J], checked;
+    None when it has none."""
+    path = table_path(episode, "joints")
+    if path is None:
+        return None
+    a = _load_table(path)
+    if a.ndim != 2 or a.shape[1] < 1 or len(a) == 0:
+        _fail(path, f"has shape {tuple(a.shape)}, expected [T, J] (Panda: J = 9, 7 arm angles then 2 finger joints)")
+    bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+    if len(bad):
+        _fail(path, f"row {bad[0]} (frame {bad[0]}) has NaN or inf")
+    return a.astype(np.float32), path
 
 
 def read_table(episode: Path, name: str) -> tuple[np.ndarray, Path]:
@@ -226,6 +264,8 @@ class Episode:
     action: np.ndarray
     rgb: list[Path]
     depth: list[Path]
+    joints: np.ndarray | None = None  # [T, J], the robot's joint positions, when recorded
+    joints_path: Path | None = None
 
 
 def _frames(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
@@ -283,10 +323,13 @@ def plan_episode(index: int, path: Path, shared: Calibration | None, shared_path
     depth = _frames(path / "depth", (".png",))
     if len(depth) != len(rgb):
         _fail(path / "depth", f"has {len(depth)} frames, rgb/ has {len(rgb)}")
-    for table, p in ((state, state_path), (action, action_path)):
+    joints = read_joints(path)
+    tables = [(state, state_path), (action, action_path)] + ([joints] if joints is not None else [])
+    for table, p in tables:
         if len(table) != len(rgb):
             _fail(p, f"has {len(table)} rows, but the episode has {len(rgb)} frames (rgb/, depth/)")
-    return Episode(path, int(info["seed"]), bool(info["success"]), camera, state, action, rgb, depth)
+    j, jp = joints if joints is not None else (None, None)
+    return Episode(path, int(info["seed"]), bool(info["success"]), camera, state, action, rgb, depth, j, jp)
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -389,6 +432,16 @@ def import_folder(
     shared_path = src / "calibration.json"
     shared = read_calibration(shared_path) if shared_path.exists() else None
     episodes = [plan_episode(i, p, shared, shared_path) for i, p in _episode_dirs(src)]
+    # Joint positions: every episode or none, of one width (a store never mixes the two).
+    with_joints = [e for e in episodes if e.joints is not None]
+    if with_joints and len(with_joints) < len(episodes):
+        lacking = next(e for e in episodes if e.joints is None)
+        _fail(lacking.path / "joints.npy", f"missing, but {with_joints[0].joints_path} is there: record joint positions for every episode or none")
+    widths = {e.joints.shape[1] for e in with_joints}
+    if len(widths) > 1:
+        other = next(e for e in with_joints if e.joints.shape[1] != with_joints[0].joints.shape[1])
+        _fail(other.joints_path, f"has {other.joints.shape[1]} columns, {with_joints[0].joints_path} has {with_joints[0].joints.shape[1]}")
+    j_dim = widths.pop() if widths else None
 
     # disable=None: no bar when stderr is not a terminal, so a refusal stays one line there.
     bar = tqdm(episodes, desc="import", unit="ep", disable=True if not progress else None)
@@ -410,14 +463,14 @@ def import_folder(
                 }
                 if "notes" in meta:
                     attrs["notes"] = meta["notes"]
-                writer = StoreWriter.create(tmp, attrs)
+                writer = StoreWriter.create(tmp, attrs, joints_dim=j_dim)
             elif size != writer.root.attrs["image_size"][0]:
                 before = writer.root.attrs["image_size"][0]
                 _fail(ep.rgb[0], f"is {size}x{size}, the episodes before are {before}x{before}; pass --image-size N to bring every episode to NxN")
             writer.append({
                 "rgb": rgb, "depth": depth, "state": ep.state, "action": ep.action,
                 "calib": ep.camera.calib, "extrinsics": ep.camera.extrinsics, "intrinsics": intrinsics,
-                "seed": ep.seed, "success": ep.success,
+                "seed": ep.seed, "success": ep.success, **({"joints": ep.joints} if j_dim is not None else {}),
             })  # fmt: skip
         writer.root.attrs["source_image_sizes"] = [list(hw) for hw in sorted(sizes)]
         open_store(tmp)  # what we wrote must pass the reader's checks before it gets the name
@@ -475,12 +528,14 @@ def export_folder(store: str | Path, dst: str | Path, episodes: list[int] | None
         for t, (c, d) in enumerate(zip(root["data/rgb"][a:b], root["data/depth"][a:b])):
             _write_png(ep / "rgb" / f"{t:06d}.png", c[..., ::-1])
             _write_png(ep / "depth" / f"{t:06d}.png", d)
-        for name, key in (("states", "data/state"), ("actions", "data/action")):
+        tables = [("states", "data/state"), ("actions", "data/action")] + ([("joints", "data/joints")] if "data/joints" in root else [])
+        for name, key in tables:
             table = np.asarray(root[key][a:b], np.float32)
             if table_format == "npy":
                 np.save(ep / f"{name}.npy", table)
             else:  # 9 significant digits write a float32 exactly
-                np.savetxt(ep / f"{name}.csv", table, fmt="%.9g", delimiter=",", header=STATE_COLUMNS.replace(" ", ""), comments="")
+                header = STATE_COLUMNS.replace(" ", "") if name != "joints" else ",".join(f"j{i}" for i in range(table.shape[1]))
+                np.savetxt(ep / f"{name}.csv", table, fmt="%.9g", delimiter=",", header=header, comments="")
         if not shared:
             (ep / "calibration.json").write_text(json.dumps(cams[k], indent=1))
         episode = {"seed": int(root["meta/seed"][e]), "success": bool(root["meta/success"][e])}

@@ -16,11 +16,13 @@ from anyview.data.store import (
     CANONICAL_CAMERA,
     CANONICAL_DATA,
     DATA,
+    JOINTS,
     META,
     OBJECT_STATE,
     StoreError,
     StoreWriter,
     has_canonical,
+    joints_dim,
     object_state_dim,
     open_store,
 )
@@ -47,6 +49,15 @@ def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bo
             "made before it was recorded; regenerate those shards"
         )
     k_obj = widths.pop()
+    # The robot's joint positions (data/joints): all shards or none, as for data/object_state.
+    j_dims = {joints_dim(r) for r in roots}
+    if len(j_dims) > 1:
+        shown = sorted("none" if w is None else str(w) for w in j_dims)
+        raise StoreError(
+            f"shards disagree on data/joints (widths {shown}): some were resumed from schema version 1 "
+            "stores, made before joints were recorded; regenerate those shards"
+        )
+    j_dim = j_dims.pop()
     got = sorted(a.get("shard", [0, 1])[0] for a in attrs)
     if got != list(range(n)) or any(a.get("shard", [0, 1])[1] != n for a in attrs):
         raise StoreError(f"need shards 0..{n - 1} of {n} exactly once, got indices {got}")
@@ -61,7 +72,8 @@ def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bo
         raise StoreError(f"the shards hold {len(index)} episodes below seed {frontier + 1}, fewer than {episodes}: generate more per shard")
     merged = {k: v for k, v in attrs[0].items() if k not in ("shard", "last_tried_seed")}
     merged["shard"] = [0, 1]
-    writer = StoreWriter.create(out, merged, canonical=camera, object_state_dim=k_obj)
+    merged.pop("schema_version", None)  # the writer's own (a version 1 shard merges into a store without joints)
+    writer = StoreWriter.create(out, merged, canonical=camera, object_state_dim=k_obj, joints_dim=j_dim)
     for seed, k, e in tqdm(index[:episodes], desc="merge", unit="ep", disable=not progress):
         r = roots[k]
         ends = r["meta/episode_ends"]
@@ -73,6 +85,8 @@ def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bo
             ep.update({name: r[f"meta/{name}"][...] for name in CANONICAL_CAMERA})
         if k_obj is not None:
             ep[OBJECT_STATE] = r[f"data/{OBJECT_STATE}"][a:b]
+        if j_dim is not None:
+            ep[JOINTS] = r[f"data/{JOINTS}"][a:b]
         writer.append(ep)
     writer.root.attrs["last_tried_seed"] = index[episodes - 1][0]
     return {"episodes": writer.n_episodes, "frames": writer.n_frames, "frontier_seed": frontier}

@@ -18,7 +18,18 @@ trained with ``policy.privileged=true``):
 
     <name>.zarr/data/object_state   float32 [N, K]   K = the attribute ``object_state_dim`` (per task)
 
-Older stores have neither; they open and train exactly as before.
+Schema version 2 stores also hold the robot's joint positions beside every frame, what markerless
+self-calibration (:mod:`anyview.markerless`) poses the robot's meshes from:
+
+    <name>.zarr/data/joints         float32 [N, J]   Panda: J = 9, the 7 arm angles (radians,
+                                                     joint1 first) and the 2 finger joints (metres,
+                                                     as the state's g_left, g_right)
+
+Generated stores always have it; imported ones when the recordings carry joint positions. Older
+stores (version 1) and stores without it open and train exactly as before; only what needs the
+joints refuses them, in one line (:func:`require_joints`).
+
+Older stores have none of these; they open and train exactly as before.
 
 Episodes are appended with ``episode_ends`` written last. zarr's local store writes every
 chunk and metadata file atomically (temporary file + rename), so a run killed at any point
@@ -39,7 +50,8 @@ import zarr
 
 from anyview.errors import AnyviewError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: data/joints (the robot's joint positions) may be present; 1 never has it
+READABLE_VERSIONS = (1, 2)  # a version 1 store is a version 2 store without data/joints
 FRAME_CHUNK = 64  # frames per chunk of the image arrays: ~a few episodes, cheap to append
 
 
@@ -71,6 +83,9 @@ CANONICAL_CAMERA = {
 # The optional privileged object poses: one row of K (the attribute ``object_state_dim``) per frame.
 OBJECT_STATE = "object_state"
 OBJECT_STATE_DTYPE = "float32"
+# The robot's joint positions: one row of J per frame (Panda: 7 arm angles + 2 finger joints).
+JOINTS = "joints"
+JOINTS_DTYPE = "float32"
 META = {
     "calib": Spec("float32", (7,)),
     "extrinsics": Spec("float32", (4, 4)),
@@ -98,12 +113,31 @@ def object_state_dim(root: zarr.Group) -> int | None:
     return int(root[key].shape[1]) if key in root and len(root[key].shape) == 2 else None
 
 
+def joints_dim(root: zarr.Group) -> int | None:
+    """J of data/joints [N, J], or None for a store without the robot's joint positions."""
+    key = f"data/{JOINTS}"
+    return int(root[key].shape[1]) if key in root and len(root[key].shape) == 2 else None
+
+
+def require_joints(root: zarr.Group, path: str | Path, what: str = "markerless calibration") -> None:
+    """Raise one StoreError line when the store lacks data/joints, which ``what`` needs."""
+    if joints_dim(root) is None:
+        version = root.attrs.get("schema_version")
+        raise StoreError(
+            f"{path}: has no data/joints (the robot's joint positions per frame), which {what} needs; "
+            + (f"it is a schema version {version} store: regenerate it with this anyview (`anyview generate`)"
+               if version == 1 else "import the recordings with a joints.npy per episode (docs/real_robot.md)")
+        )  # fmt: skip
+
+
 def _frame_arrays(root: zarr.Group) -> list[str]:
     names = list(DATA)
     if all(f"data/{k}" in root for k in CANONICAL_DATA):
         names += list(CANONICAL_DATA)
     if f"data/{OBJECT_STATE}" in root:
         names.append(OBJECT_STATE)
+    if f"data/{JOINTS}" in root:
+        names.append(JOINTS)
     return names
 
 
@@ -144,7 +178,10 @@ def open_store(path: str | Path, check_values: bool = True) -> zarr.Group:
     attrs = dict(root.attrs)
     version = attrs.get("schema_version")
     _require(version is not None, path, "not an anyview dataset (no schema_version attribute)")
-    _require(version == SCHEMA_VERSION, path, f"schema version {version}, this anyview reads version {SCHEMA_VERSION}")
+    _require(
+        version in READABLE_VERSIONS, path,
+        f"schema version {version}, this anyview reads schema version {' or '.join(map(str, READABLE_VERSIONS))}",
+    )  # fmt: skip
     h, w = attrs.get("image_size", (None, None))
     for group, specs in (("data", DATA), ("meta", META)):
         for name, spec in specs.items():
@@ -179,6 +216,13 @@ def open_store(path: str | Path, check_values: bool = True) -> zarr.Group:
         a = root[key]
         _require(str(a.dtype) == OBJECT_STATE_DTYPE, path, f"array {key} has dtype {a.dtype}, expected {OBJECT_STATE_DTYPE}")
         _require(tuple(a.shape[1:]) == (k_obj,), path, f"array {key} has shape {a.shape}, expected (N, {k_obj}) (object_state_dim)")
+    has_j = f"data/{JOINTS}" in root
+    if has_j:
+        key = f"data/{JOINTS}"
+        a = root[key]
+        _require(version != 1, path, f"array {key} in a schema version 1 store (version 2 introduced it)")
+        _require(str(a.dtype) == JOINTS_DTYPE, path, f"array {key} has dtype {a.dtype}, expected {JOINTS_DTYPE}")
+        _require(len(a.shape) == 2 and a.shape[1] >= 1, path, f"array {key} has shape {a.shape}, expected (N, J)")
     ends = np.asarray(root["meta/episode_ends"][:])
     k = committed_episodes(root)
     n_frames = root["data/state"].shape[0]
@@ -194,11 +238,15 @@ def open_store(path: str | Path, check_values: bool = True) -> zarr.Group:
     if privileged:
         n = root[f"data/{OBJECT_STATE}"].shape[0]
         _require(n == n_frames, path, f"array data/{OBJECT_STATE} has {n} rows, data/state has {n_frames}")
+    if has_j:
+        n = root[f"data/{JOINTS}"].shape[0]
+        _require(n == n_frames, path, f"array data/{JOINTS} has {n} rows, data/state has {n_frames}")
     _require(bool(np.all(np.diff(ends) > 0)) and (k == 0 or ends[0] > 0), path, "array meta/episode_ends is not strictly increasing")
     if check_values:
         keys = ["data/state", "data/action", "meta/calib", "meta/extrinsics", "meta/intrinsics"]
         keys += [f"meta/{k}" for k in CANONICAL_CAMERA] if canonical else []
         keys += [f"data/{OBJECT_STATE}"] if privileged else []
+        keys += [f"data/{JOINTS}"] if has_j else []
         for key in keys:
             v = root[key][:]
             _require(bool(np.all(np.isfinite(v))), path, f"array {key} contains NaN or inf")
@@ -211,8 +259,9 @@ def store_summary(root: zarr.Group) -> dict:
     lengths = np.diff(np.concatenate([[0], ends]))
     seeds = np.asarray(root["meta/seed"][:])
     shapes = {f"{g}/{k}": list(root[f"{g}/{k}"].shape) for g, specs in _groups(root) for k in specs}
-    if f"data/{OBJECT_STATE}" in root:
-        shapes[f"data/{OBJECT_STATE}"] = list(root[f"data/{OBJECT_STATE}"].shape)
+    for name in (OBJECT_STATE, JOINTS):
+        if f"data/{name}" in root:
+            shapes[f"data/{name}"] = list(root[f"data/{name}"].shape)
     return {
         "task": attrs.get("task"),
         "episodes": len(ends),
@@ -226,6 +275,7 @@ def store_summary(root: zarr.Group) -> dict:
         "shapes": shapes,
         "canonical_view": has_canonical(root),
         "object_state_dim": object_state_dim(root),
+        "joints_dim": joints_dim(root),
         "schema_version": attrs.get("schema_version"),
         "generator": attrs.get("generator"),
     }
@@ -247,12 +297,14 @@ class StoreWriter:
     @classmethod
     def create(
         cls, path: str | Path, attrs: dict, canonical: tuple[np.ndarray, np.ndarray] | None = None,
-        object_state_dim: int | None = None,
+        object_state_dim: int | None = None, joints_dim: int | None = None,
     ) -> StoreWriter:
         """A new, empty store. ``canonical=(extrinsics [4,4], intrinsics [4])``: it also holds
         canonical-view frames from that one camera (every episode appended must carry them).
         ``object_state_dim=K``: it also holds data/object_state [N, K] (every episode appended
-        must carry ``object_state`` [n, K]); None: a store without it."""
+        must carry ``object_state`` [n, K]); None: a store without it. ``joints_dim=J``: it also
+        holds data/joints [N, J], the robot's joint positions (every episode must carry ``joints``
+        [n, J]); None: a store without them."""
         path = Path(path)
         if path.exists():
             raise StoreError(f"{path} already exists (use --resume to continue it, or choose another --out)")
@@ -291,6 +343,11 @@ class StoreWriter:
             attrs["object_state_dim"] = k
         else:
             attrs.pop("object_state_dim", None)
+        if joints_dim is not None:
+            j = int(joints_dim)
+            if j < 1:
+                raise StoreError(f"joints_dim must be >= 1, got {joints_dim}")
+            root.create_array(f"data/{JOINTS}", shape=(0, j), chunks=(1024, j), dtype=JOINTS_DTYPE, compressors=_compressor())
         root.attrs.update({"schema_version": SCHEMA_VERSION, **attrs})
         return cls(root)
 
@@ -301,13 +358,14 @@ class StoreWriter:
         The store keeps its own layout for data/object_state: one made before stores carried it
         goes on without it (:attr:`object_state_dim` is None; the caller drops the episodes'
         ``object_state``), so a store never mixes episodes with and without it. One that has it
-        must be resumed with the same ``object_state_dim``."""
+        must be resumed with the same ``object_state_dim``. data/joints likewise: a store made
+        without it (schema version 1) goes on without it and keeps its version."""
         path = Path(path)
         if not path.exists():
             raise StoreError(f"{path}: nothing to resume (no store there yet); run without --resume to start one")
         root = zarr.open_group(str(path), mode="r+")
         old = dict(root.attrs)
-        if old.get("schema_version") != SCHEMA_VERSION:
+        if old.get("schema_version") not in READABLE_VERSIONS:
             raise StoreError(f"{path}: schema version {old.get('schema_version')}, this anyview writes {SCHEMA_VERSION}")
         for key in ("task", "image_size", "view_space", "first_seed", "generator", "shard"):
             if key in attrs and _norm(old.get(key)) != _norm(attrs[key]):
@@ -370,6 +428,8 @@ class StoreWriter:
             raise StoreError("this episode has canonical-view frames but the store was created without them")
         k_obj = self.object_state_dim
         self._check_object_state(episode, n, k_obj)
+        j_dim = self.joints_dim
+        self._check_joints(episode, n, j_dim)
         for name in DATA:
             self.root[f"data/{name}"].append(np.asarray(episode[name], dtype=DATA[name].dtype))
         if self.canonical:
@@ -377,9 +437,31 @@ class StoreWriter:
                 self.root[f"data/{name}"].append(np.asarray(episode[name], dtype=spec.dtype))
         if k_obj is not None:
             self.root[f"data/{OBJECT_STATE}"].append(np.asarray(episode[OBJECT_STATE], dtype=OBJECT_STATE_DTYPE))
+        if j_dim is not None:
+            self.root[f"data/{JOINTS}"].append(np.asarray(episode[JOINTS], dtype=JOINTS_DTYPE))
         for name in META:
             self.root[f"meta/{name}"].append(np.asarray([episode[name]], dtype=META[name].dtype))
         self.root["meta/episode_ends"].append(np.asarray([self.n_frames + n], dtype=np.int64))
+
+    @property
+    def joints_dim(self) -> int | None:
+        """J of the store's data/joints, or None when it has none."""
+        return joints_dim(self.root)
+
+    @staticmethod
+    def _check_joints(episode: dict, n: int, j: int | None) -> None:
+        # Checked before anything is written: a refused episode leaves the store as it was.
+        if j is None:
+            if JOINTS in episode:
+                raise StoreError(f"this episode has {JOINTS} but the store was created without data/{JOINTS}")
+            return
+        if JOINTS not in episode:
+            raise StoreError(f"the store records data/{JOINTS} [N, {j}] but the episode has no {JOINTS}")
+        v = np.asarray(episode[JOINTS])
+        if v.shape != (n, j):
+            raise StoreError(f"{JOINTS} of the episode has shape {v.shape}, expected {(n, j)}")
+        if not np.all(np.isfinite(v)):
+            raise StoreError(f"{JOINTS} of the episode contains NaN or inf")
 
     @staticmethod
     def _check_object_state(episode: dict, n: int, k: int | None) -> None:

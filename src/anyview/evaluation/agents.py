@@ -74,9 +74,12 @@ class ChunkAgent:
     """Runs a chunk-predicting policy one control step at a time."""
 
     def __init__(self, policy, n_obs: int, n_action_steps: int, calib_noise: float = 0.0, device: str = "cpu",
-                 estimator=None):  # fmt: skip
+                 estimator=None, self_calib_frames: int = 0):  # fmt: skip
         """``estimator``: a trained calibration estimator (issue 10); the policy is then told the
-        running mean of its per-frame estimates over the episode instead of the true calibration."""
+        running mean of its per-frame estimates over the episode instead of the true calibration.
+        ``self_calib_frames`` K > 0: markerless self-calibration (issue 34, ``--calib self``); the
+        policy is told the estimate fitted to the episode's own first K frames (depth and joint
+        positions; refitted as each arrives, then kept), never the true calibration."""
         if n_action_steps < 1:
             raise ValueError(f"n_action_steps must be >= 1, got {n_action_steps}")
         self.policy = policy
@@ -90,6 +93,8 @@ class ChunkAgent:
         # policy.privileged: the object poses join the state before it goes into the history.
         self.privileged = is_privileged(policy)
         self.state_dim = getattr(policy.config, "state_dim", None) if self.privileged else None
+        self.self_calib_frames = int(self_calib_frames)
+        self._robot_mesh = None  # built from the first episode's env, then reused
 
     def reset(self, seed: int, env=None) -> None:
         ss = np.random.SeedSequence([int(seed), _SAMPLING_STREAM])
@@ -105,15 +110,47 @@ class ChunkAgent:
             from anyview.policies.calib_est.modeling import RunningCalibration
 
             self.running = RunningCalibration()
+        if self.self_calib_frames:
+            from anyview.markerless import RobotMesh
+
+            if self._robot_mesh is None:
+                self._robot_mesh = RobotMesh.from_scene(env.scene) if env is not None else RobotMesh.panda()
+            self.self_frames: list = []
+            self.self_fit = None  # the last FitResult
+            self.self_failures: list[str] = []
         if hasattr(self.policy, "reset"):
             self.policy.reset(env)
 
     def told_calib(self, obs: dict) -> np.ndarray:
         """The calibration the policy is given: the true one plus this episode's noise, or the
         estimator's running estimate."""
-        if self.estimator is not None:
+        if self.estimator is not None or self.self_calib_frames:
             return self.estimate
         return np.asarray(obs["calib"], np.float64) + self.calib_offset
+
+    def _update_self_calib(self, obs: dict) -> None:
+        """Refit the markerless estimate with this frame while fewer than K were used. The fit reads
+        the depth, the joint positions and the intrinsics; the true calibration only scores it."""
+        from anyview.markerless import Frame, MarkerlessError, fit_episode
+        from anyview.policies.calib_est.modeling import calib_errors
+
+        if len(self.self_frames) >= self.self_calib_frames:
+            return
+        self.self_frames.append(Frame(np.asarray(obs["depth"]), np.asarray(obs["joints"], np.float64), len(self.self_frames)))
+        # From the last estimate once there is one (the first frames differ little, so the coarse
+        # search has little motion to go on), else from the coarse search. A frame that does not
+        # show the robot is left out, as `anyview calibrate --markerless` does.
+        start = None if self.estimate is None else geo.calib_to_pose(self.estimate)
+        try:
+            r, _ = fit_episode(self.self_frames, obs["intrinsics"], self._robot_mesh, start=start)
+        except MarkerlessError as e:  # keep the last estimate (none yet: the robot waits a step)
+            self.self_failures.append(f"after {len(self.self_frames)} frames: {e}")
+            return
+        self.self_fit, self.estimate = r, np.asarray(r.calib, np.float64)
+        if "calib" in obs:
+            err = calib_errors(self.estimate, np.asarray(obs["calib"], np.float64))
+            self.estimate_errors.append({**err, "frames": len(self.self_frames), "frames_used": r.frames,
+                                         "residual_mm": r.residual_mm})  # fmt: skip
 
     def _update_estimate(self, obs: dict) -> None:
         from anyview.policies.calib_est.modeling import calib_errors
@@ -130,6 +167,14 @@ class ChunkAgent:
 
     def episode_extras(self) -> dict:
         """Per-episode fields for eval_info.json: the estimate's error when it was first used and at the end."""
+        if self.self_calib_frames:
+            extras = estimate_extras(self.estimate_errors)
+            extras["calib_self"] = {
+                "frames": len(self.self_frames), "calib": None if self.estimate is None else [float(x) for x in self.estimate],
+                "residual_mm": None if self.self_fit is None else self.self_fit.residual_mm,
+                "cpu_s": None if self.self_fit is None else self.self_fit.cpu_s, "failures": self.self_failures,
+            }  # fmt: skip
+            return extras
         return estimate_extras(self.estimate_errors if self.estimator is not None else [])
 
     def act(self, obs: dict) -> np.ndarray:
@@ -140,6 +185,11 @@ class ChunkAgent:
             self.history.append(seen)
         if self.estimator is not None:
             self._update_estimate(obs)  # the estimator sees the plain 9-D state
+        if self.self_calib_frames:
+            self._update_self_calib(obs)
+            if self.estimate is None:  # no fit yet: hold the current pose, try again with the next frame
+                self.predict_s = None
+                return np.asarray(obs["state"], np.float64).copy()
         self.predict_s = None
         if not self.queue:
             t0 = time.perf_counter()

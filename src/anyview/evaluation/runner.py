@@ -49,7 +49,8 @@ class EvalConfig:
     estimator: str | None = None  # a calib_est run: the policy is told its estimate, not the true calibration
     server: str | None = None  # ws://HOST:PORT of `anyview serve`: evaluate the served policy
     token_file: str | None = None  # the server's --token-file
-    calib: str = "exact"  # exact | estimated; with ``server``, estimated uses the server's --estimator
+    calib: str = "exact"  # exact | estimated | self; with ``server``, estimated uses the server's --estimator
+    self_frames: int = 4  # calib "self": the markerless estimate is fitted to the episode's first K frames
     # Evaluate on the training store's own scenes (cameras and object placements) on purpose: the
     # in-sample half of a generalisation gap. Never a Table cell; eval_info.json says so.
     in_sample: bool = False
@@ -125,7 +126,8 @@ def _make_agent(cfg: EvalConfig, desc: dict):
         from anyview.policies.loading import load_policy
 
         estimator = load_policy(cfg.estimator)
-    return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise, estimator=estimator)
+    self_frames = cfg.self_frames if cfg.calib == "self" else 0
+    return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise, estimator=estimator, self_calib_frames=self_frames)
 
 
 def _validate_server(cfg: EvalConfig, desc: dict) -> None:
@@ -147,8 +149,17 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
         _validate_server(cfg, desc)
     elif cfg.calib == "estimated" and cfg.estimator is None:
         raise BadConfigError("--calib estimated needs --estimator RUN (a run of `anyview train --policy calib_est`)")
-    if cfg.calib not in ("exact", "estimated"):
-        raise UnknownNameError("calibration source", cfg.calib, ("exact", "estimated"))
+    if cfg.calib not in ("exact", "estimated", "self"):
+        raise UnknownNameError("calibration source", cfg.calib, ("exact", "estimated", "self"))
+    if cfg.calib == "self":
+        clash = [n for n, v in (("--server", cfg.server), ("--estimator", cfg.estimator), ("--calib-noise", cfg.calib_noise)) if v]
+        if clash:
+            raise BadConfigError(f"--calib self and {clash[0]} exclude each other: the policy is told the markerless estimate")
+        if cfg.self_frames < 1:
+            raise BadConfigError(f"--self-frames must be >= 1, got {cfg.self_frames}")
+        from anyview.markerless import registration
+
+        registration()  # without small_gicp: one line now, not in every worker
     if cfg.task not in TASKS:
         raise UnknownNameError("task", cfg.task, TASKS)
     if cfg.protocol not in PROTOCOLS:
@@ -305,7 +316,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "n_action_steps": cfg.n_action_steps,
         "sampler": cfg.sampler,  # None: the policy's trained setting
         "inference_steps": cfg.inference_steps,
-        "calib_source": "estimated" if cfg.estimator or cfg.calib == "estimated" else "exact",
+        "calib_source": "self" if cfg.calib == "self" else "estimated" if cfg.estimator or cfg.calib == "estimated" else "exact",
+        "self_frames": cfg.self_frames if cfg.calib == "self" else None,  # markerless fit from the first K frames
         "in_sample": cfg.in_sample,  # True: the training scenes themselves, not unseen ones
         "background_removal": desc.get("background_removal", "none"),  # the checkpoint's setting
         "privileged": desc.get("privileged", False),  # sim-only object poses in the policy's state

@@ -6,7 +6,8 @@
 
 Observations follow SPEC §3: ``rgb`` uint8 [H,W,3], ``depth`` uint16 mm [H,W], ``state``
 float32 [9], and the camera's ``intrinsics`` [4], ``extrinsics`` (T_cam_from_base) [4,4] and
-``calib`` [7], plus ``object_state`` [K] (privileged, sim-only: the task objects' poses,
+``calib`` [7], ``joints`` float32 [9] (the arm's 7 joint angles and the 2 finger joints), plus
+``object_state`` [K] (privileged, sim-only: the task objects' poses,
 :meth:`anyview.sim.tasks.base.Task.object_state`). One seed fixes the whole episode: object
 placement, initial arm pose and camera come from independent streams of it, so a different
 view space leaves the objects where they were.
@@ -62,8 +63,7 @@ class FreeViewEnv:
         self.scene = Scene(self._rs)
         self.renderer = RgbdRenderer(self.scene.model, self.width, self.height, render)
         self._substeps = int(round(self._rs.control_timestep / self._rs.model_timestep))
-        robot = self._rs.robots[0]
-        self._arm_qpos_adr = np.array(robot._ref_joint_pos_indexes)
+        self._arm_qpos_adr = self.scene.arm_qpos_adr
         self._init_qpos = self.scene.data.qpos[self._arm_qpos_adr].copy()
         self.camera: Camera | None = None
         self.expert = None
@@ -166,6 +166,9 @@ class FreeViewEnv:
             # Privileged, sim-only: the task objects' poses (Task.object_state). Only policies
             # trained with policy.privileged=true read it; stores record it as data/object_state.
             "object_state": self.task.object_state(self.scene),
+            # The robot's joint positions (7 arm angles, 2 finger joints): what a real robot reports
+            # too; markerless self-calibration poses the robot's meshes from them (SPEC §4 data/joints).
+            "joints": self.scene.joint_positions().astype(np.float32),
         }
         if self.images:
             rgb, depth_m = self.renderer.render(self.scene.data, self.scene.camera_id)

@@ -148,6 +148,8 @@ class Scene:
             self.data.xmat[base_id].reshape(3, 3).copy(), self.data.xpos[base_id].copy()
         )
         self.base_from_world = geo.pose_inv(self.world_from_base)
+        # The arm's 7 joints, in the order of robosuite's robot model (joint1 ... joint7).
+        self.arm_qpos_adr = np.array(robot._ref_joint_pos_indexes)
         gripper = robot.gripper["right"]
         self.grip_site = gripper.important_sites["grip_site"]
         self.finger_joints = list(gripper.joints)
@@ -179,6 +181,11 @@ class Scene:
 
     def finger_qpos(self) -> np.ndarray:
         return self.data.qpos[self.finger_qpos_adr].copy()
+
+    def joint_positions(self) -> np.ndarray:
+        """The robot's 9 joint positions: the arm's 7 angles (radians, joint1 first) and the two
+        finger joints (metres, as the state's ``g_left, g_right``): SPEC §4's ``data/joints``."""
+        return np.concatenate([self.data.qpos[self.arm_qpos_adr], self.finger_qpos()])
 
     def geom_ids_of_body(self, body: str, visual_only: bool = True) -> frozenset[int]:
         """Geoms attached to ``body`` and all bodies below it (cached: the model's tree is fixed)."""
