@@ -161,7 +161,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     cfg = EvalConfig(
         checkpoint=args.checkpoint, task=args.task, episodes=args.episodes, seed=args.seed, protocol=args.protocol,
-        n_views=args.n_views, calib_noise=args.calib_noise, view_space=args.view_space,
+        n_views=args.n_views, calib_noise=args.calib_noise, calib_error=args.calib_error, view_space=args.view_space,
         n_action_steps=args.n_action_steps, workers=args.workers, videos=args.videos, image_size=args.image_size,
         use_ema=not args.no_ema, sampler=args.sampler, inference_steps=args.inference_steps,
         estimator=args.estimator if args.server else _estimator(args),
@@ -171,7 +171,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     info = evaluate(cfg, args.out)
     a = info["aggregated"]
     print(
-        f"{info['task']} {info['policy']} ({info['protocol']}, view space {info['view_space']}, calib noise {info['calib_noise']}): "
+        f"{info['task']} {info['policy']} ({info['protocol']}, view space {info['view_space']}, calib noise {info['calib_noise']}"
+        f"{', calib error ' + args.calib_error if args.calib_error else ''}): "
         f"success {a['pc_success']:.1f}% ({a['n_success']}/{a['n_episodes']}, 95% CI {a['ci95_low']:.1f}-{a['ci95_high']:.1f}%) "
         f"in {a['eval_s']:.0f} s; wrote {args.out}/eval_info.json"
     )
@@ -360,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--n-views", type=int, default=5, help="multi-view: number of fixed viewpoints (default: 5)")
     s.add_argument("--calib-noise", type=float, default=0.0, help="std of Gaussian noise added to the 7-D calibration the "
                    "policy is given, fixed per episode (paper Tables 9-11; default: 0)")  # fmt: skip
+    s.add_argument("--calib-error", metavar="T,R", help="tell the policy a calibration off by a rigid error of exactly "
+                   "this size, e.g. 1cm,1deg: the camera's centre moved by T and its orientation turned by R, in "
+                   "directions drawn per episode (units mm/cm/m and deg/rad; default: none)")  # fmt: skip
     s.add_argument("--view-space", help="evaluate in this view space of the task (default: the training store's)")
     _add(s, "--n-action-steps")
     _add(s, "--workers")

@@ -218,6 +218,77 @@ def calib_to_pose(calib: ArrayLike) -> Array:
     return make_pose(quat_to_mat(c[..., 3:]), c[..., :3])
 
 
+# ---------------------------------------------------------------- calibration error
+
+_LENGTH_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+_ANGLE_UNITS = {"deg": 1.0, "rad": 180.0 / np.pi}
+
+
+def _with_unit(text: str, units: dict[str, float], what: str, spec: str) -> float:
+    t = text.strip().lower()
+    for unit in sorted(units, key=len, reverse=True):  # "mm" before "m"
+        if t.endswith(unit):
+            try:
+                v = float(t[: -len(unit)]) * units[unit]
+            except ValueError:
+                break
+            if not np.isfinite(v) or v < 0:
+                break
+            return v
+    if t in ("0", "0.0"):
+        return 0.0
+    raise ValueError(f"calibration error {spec!r}: its {what} {text.strip()!r} needs a number >= 0 and a unit "
+                     f"({', '.join(units)}), e.g. 1cm,1deg")  # fmt: skip
+
+
+def parse_calib_error(spec: str) -> tuple[float, float]:
+    """``"1cm,1deg"`` -> ``(0.01, 1.0)``: a rigid calibration error's size as (metres, degrees).
+    Lengths in mm / cm / m, angles in deg / rad; a unit is required (``0`` alone excepted), so
+    ``1,1`` is refused rather than read as a metre."""
+    parts = str(spec).split(",")
+    if len(parts) != 2:
+        raise ValueError(f"calibration error {spec!r}: give a translation and a rotation, e.g. 1cm,1deg")
+    return _with_unit(parts[0], _LENGTH_UNITS, "translation", spec), _with_unit(parts[1], _ANGLE_UNITS, "rotation", spec)
+
+
+def calib_error_size(spec: str | None, flag: str) -> tuple[float, float] | None:
+    """:func:`parse_calib_error` of a user's setting ``flag`` (None: no error), a bad one refused
+    with one line naming the flag."""
+    if spec is None:
+        return None
+    from anyview.errors import BadConfigError
+
+    try:
+        return parse_calib_error(spec)
+    except ValueError as e:
+        raise BadConfigError(f"{flag}: {e}") from None
+
+
+def random_unit_vectors(rng: np.random.Generator, n: int) -> Array:
+    """``n`` directions uniform on the sphere [n, 3]."""
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def calib_with_error(calib: ArrayLike, shift: ArrayLike, rotvec: ArrayLike) -> Array:
+    """The calibration [..., 7] a camera is told when it is believed displaced from where it is:
+    its centre moved by ``shift`` [..., 3] (base frame, metres) and its orientation turned by
+    ``rotvec`` [..., 3] (base frame, about its own centre). A bumped or hurriedly calibrated
+    camera is wrong this way; ``|shift|`` and ``|rotvec|`` are the error's sizes exactly."""
+    t = calib_to_pose(calib)
+    r_cb = t[..., :3, :3]
+    r_bc = np.swapaxes(r_cb, -1, -2)
+    centre = -np.einsum("...ij,...j->...i", r_bc, t[..., :3, 3]) + np.asarray(shift, np.float64)
+    r_cb_told = np.swapaxes(quat_to_mat(quat_from_rotvec(rotvec)) @ r_bc, -1, -2)
+    return pose_to_calib(make_pose(r_cb_told, -np.einsum("...ij,...j->...i", r_cb_told, centre)))
+
+
+def camera_centre(calib: ArrayLike) -> Array:
+    """The camera's centre in the base frame [..., 3] from its calibration [..., 7]."""
+    t = calib_to_pose(calib)
+    return -np.einsum("...ji,...j->...i", t[..., :3, :3], t[..., :3, 3])
+
+
 def check_camera_pose(extrinsics: ArrayLike | None, calib: ArrayLike | None, tol: float = 1e-4) -> None:
     """Raise ``ValueError`` naming what is wrong with a camera's calibration: ``extrinsics``
     (T_cam_from_base, 4x4) that is not a rigid transform, a ``calib`` (7) whose quaternion is not

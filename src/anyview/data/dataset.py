@@ -24,8 +24,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from anyview import geometry as geo
 from anyview.data.store import has_canonical, has_object_state, open_store
 from anyview.errors import BadConfigError
+
+_CALIB_ERROR_STREAM = 13  # training's calibration errors: a stream of their own (the evaluator's are 11, 12)
 
 
 def split_episodes(n: int, val_fraction: float = 0.1, seed: int = 0) -> tuple[list[int], list[int]]:
@@ -119,6 +122,8 @@ class FreeViewDataset(torch.utils.data.Dataset):
         object_target: bool = False,
         drop_idle: bool = False,
         demo_target: str | None = None,
+        calib_error: tuple[float, float] | None = None,
+        calib_error_seed: int = 0,
     ):
         """``drop_idle``: leave out every frame whose action repeats the previous one exactly (the
         expert holding still while the arm settles), as if the episode went on without the wait.
@@ -126,7 +131,12 @@ class FreeViewDataset(torch.utils.data.Dataset):
         target, cannot tell how long it has waited, and may hold still for good.
         ``demo_target``: a spec of :mod:`anyview.data.demo_targets`; each sample then carries
         ``demo_base`` and ``demo_cam`` (its newest frame's target, decimetres), computed over the
-        whole episodes before any frame is dropped, from the actions alone."""
+        whole episodes before any frame is dropped, from the actions alone.
+        ``calib_error`` (metres, degrees): each sample's ``calib`` is the one a camera off by a
+        rigid error is told, sizes uniform in [0, T] and [0, R] and directions uniform, drawn
+        from (``calib_error_seed``, epoch, sample): training with calibration error. One window
+        is one episode's frames, so it is seen through one wrong calibration, as at test; the
+        store's calibration and every target derived from it stay the true ones."""
         root = open_store(path)
         if task is not None and root.attrs.get("task") != task:
             raise BadConfigError(f"{path} holds task {root.attrs.get('task')!r}, not {task!r}")
@@ -169,6 +179,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
             self.canonical_rgb = np.asarray(root["data/canonical_rgb"][:][sel])
             self.canonical_depth = np.asarray(root["data/canonical_depth"][:][sel])
         self.calib = np.asarray(root["meta/calib"][:], np.float32)[episodes]
+        self.calib_error, self.calib_error_seed = calib_error, int(calib_error_seed)
         self.intrinsics = np.asarray(root["meta/intrinsics"][:], np.float32)[episodes]
         lengths = np.asarray([int(keep[starts[e] : ends[e]].sum()) for e in episodes], np.int64)
         self.ep_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
@@ -207,10 +218,23 @@ class FreeViewDataset(torch.utils.data.Dataset):
         act = np.clip(np.arange(t, t + self.horizon), s, n - 1)
         return obs, act, int(e)
 
-    def batch(self, ts) -> dict[str, torch.Tensor]:
+    def told_calib(self, ts: np.ndarray, episodes: np.ndarray, epoch: int = 0) -> torch.Tensor:
+        """The calibration samples ``ts`` (of ``episodes``) are told [B, 7]: the true one, or
+        with ``calib_error`` one off by a fresh random rigid error per sample and epoch."""
+        if self.calib_error is None:
+            return torch.from_numpy(self.calib[episodes])
+        shift, rotvec = np.zeros((len(ts), 3)), np.zeros((len(ts), 3))
+        for i, t in enumerate(ts):
+            rng = np.random.default_rng([self.calib_error_seed, int(epoch), int(t), _CALIB_ERROR_STREAM])
+            d, u = geo.random_unit_vectors(rng, 2), rng.random(2)
+            shift[i], rotvec[i] = d[0] * u[0] * self.calib_error[0], d[1] * np.radians(u[1] * self.calib_error[1])
+        return torch.from_numpy(geo.calib_with_error(self.calib[episodes].astype(np.float64), shift, rotvec).astype(np.float32))
+
+    def batch(self, ts, epoch: int = 0) -> dict[str, torch.Tensor]:
         """The samples ``ts`` stacked, as ``torch.stack`` of :meth:`__getitem__` would give them
         (the same values, bit for bit), gathered with one fancy index per array instead of a
-        Python loop over samples: the training loop's reader."""
+        Python loop over samples: the training loop's reader. ``epoch`` draws the samples'
+        calibration errors (with ``calib_error``; :meth:`__getitem__` is epoch 0's)."""
         ts = np.asarray(ts, np.int64)
         e = self.frame_episode[ts]
         s, n = self.ep_start[e][:, None], self.ep_end[e][:, None] - 1
@@ -221,7 +245,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
             "depth": torch.from_numpy(self.depth[obs].astype(np.float32)[:, :, None] / 1000.0),
             "state": torch.from_numpy(self.state_n[obs]),
             "action": torch.from_numpy(self.action_n[act]),
-            "calib": torch.from_numpy(self.calib[e]),
+            "calib": self.told_calib(ts, e, epoch),
             "intrinsics": torch.from_numpy(self.intrinsics[e]),
         }
         if self.object_cam is not None:
@@ -242,7 +266,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
             "depth": torch.from_numpy(self.depth[obs].astype(np.float32)[:, None] / 1000.0),
             "state": torch.from_numpy(self.state_n[obs]),
             "action": torch.from_numpy(self.action_n[act]),
-            "calib": torch.from_numpy(self.calib[e]),
+            "calib": self.told_calib(np.asarray([t]), np.asarray([e]))[0],
             "intrinsics": torch.from_numpy(self.intrinsics[e]),
         }
         if self.object_cam is not None:  # the newest frame's (auxiliary target, sim only)

@@ -74,12 +74,14 @@ class ChunkAgent:
     """Runs a chunk-predicting policy one control step at a time."""
 
     def __init__(self, policy, n_obs: int, n_action_steps: int, calib_noise: float = 0.0, device: str = "cpu",
-                 estimator=None, self_calib_frames: int = 0):  # fmt: skip
+                 estimator=None, self_calib_frames: int = 0, calib_error: tuple[float, float] | None = None):  # fmt: skip
         """``estimator``: a trained calibration estimator (issue 10); the policy is then told the
         running mean of its per-frame estimates over the episode instead of the true calibration.
         ``self_calib_frames`` K > 0: markerless self-calibration (issue 34, ``--calib self``); the
         policy is told the estimate fitted to the episode's own first K frames (depth and joint
-        positions; refitted as each arrives, then kept), never the true calibration."""
+        positions; refitted as each arrives, then kept), never the true calibration.
+        ``calib_error`` (metres, degrees): the policy is told a calibration off by a rigid error of
+        exactly that size, in directions drawn per episode (``--calib-error``)."""
         if n_action_steps < 1:
             raise ValueError(f"n_action_steps must be >= 1, got {n_action_steps}")
         self.policy = policy
@@ -87,6 +89,7 @@ class ChunkAgent:
         self.n_obs = int(n_obs)
         self.n_action_steps = int(n_action_steps)
         self.calib_noise = float(calib_noise)
+        self.calib_error = calib_error
         self.device = device
         self.plan: np.ndarray | None = None  # the last predicted chunk [horizon, 9], base frame
         self.predict_s: float | None = None  # seconds of the last act()'s prediction; None: it popped the queue
@@ -101,6 +104,7 @@ class ChunkAgent:
         self.generator = torch.Generator(device=self.device).manual_seed(int(ss.generate_state(1, np.uint64)[0]) >> 1)
         # A miscalibrated camera is off by the same amount for the whole episode.
         self.calib_offset = np.random.default_rng([int(seed), _CALIB_STREAM]).normal(0.0, 1.0, 7) * self.calib_noise
+        self.calib_shift = episode_calib_error(seed, self.calib_error)
         self.history: deque = deque(maxlen=self.n_obs)
         self.queue: deque = deque()
         self.plan = None
@@ -126,7 +130,7 @@ class ChunkAgent:
         estimator's running estimate."""
         if self.estimator is not None or self.self_calib_frames:
             return self.estimate
-        return np.asarray(obs["calib"], np.float64) + self.calib_offset
+        return told_calib(np.asarray(obs["calib"], np.float64) + self.calib_offset, self.calib_shift)
 
     def _update_self_calib(self, obs: dict) -> None:
         """Refit the markerless estimate with this frame while fewer than K were used. The fit reads
@@ -203,6 +207,22 @@ class ChunkAgent:
         return self.queue.popleft()
 
 
+def episode_calib_error(seed: int, size: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """The episode's rigid calibration error of ``size`` (metres, degrees): (the camera centre's
+    shift, the rotation vector), directions uniform on the sphere from the episode's seed, the
+    same stream as ``--calib-noise``'s (the two exclude each other). None: no error."""
+    if size is None:
+        return None
+    rng = np.random.default_rng([int(seed), _CALIB_STREAM])
+    d = geo.random_unit_vectors(rng, 2)
+    return d[0] * size[0], d[1] * np.radians(size[1])
+
+
+def told_calib(calib: np.ndarray, error: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+    """``calib`` as told under the episode's rigid ``error`` (None: unchanged)."""
+    return calib if error is None else geo.calib_with_error(calib, *error)
+
+
 def estimate_extras(errors: list[dict]) -> dict:
     """eval_info.json's per-episode calibration-estimate errors (first and last frame)."""
     if not errors:
@@ -219,10 +239,12 @@ class ServedAgent:
     on the same device and thread count. A connection dropped mid-episode would restart the
     history, so it fails the evaluation instead of silently changing its result."""
 
-    def __init__(self, client, n_action_steps: int, calib_noise: float = 0.0, estimated: bool = False) -> None:
+    def __init__(self, client, n_action_steps: int, calib_noise: float = 0.0, estimated: bool = False,
+                 calib_error: tuple[float, float] | None = None) -> None:  # fmt: skip
         self.client = client
         self.n_action_steps = int(n_action_steps)
         self.calib_noise = float(calib_noise)
+        self.calib_error = calib_error  # applied here: the server is told the wrong camera, as a robot would tell it
         self.estimated = estimated
         self.privileged = "object_state" in client.hello["observations"]
         self.plan: np.ndarray | None = None
@@ -233,7 +255,13 @@ class ServedAgent:
 
     def act(self, obs: dict) -> np.ndarray:
         if not self.started:  # the camera is known from the first frame on (fixed for the episode)
-            cam = {"calib": "estimated"} if self.estimated else {"calib": obs["calib"], "extrinsics": obs["extrinsics"]}
+            if self.estimated:
+                cam = {"calib": "estimated"}
+            elif self.calib_error is None:
+                cam = {"calib": obs["calib"], "extrinsics": obs["extrinsics"]}
+            else:
+                told = told_calib(np.asarray(obs["calib"], np.float64), episode_calib_error(self.seed, self.calib_error))
+                cam = {"calib": told, "extrinsics": geo.calib_to_pose(told)}
             self.client.reset(intrinsics=obs["intrinsics"], seed=self.seed, n_action_steps=self.n_action_steps,
                               calib_noise=self.calib_noise or None, **cam)  # fmt: skip
         step = self.client.infer(obs["state"], obs.get("rgb"), obs.get("depth"), obs["object_state"] if self.privileged else None)

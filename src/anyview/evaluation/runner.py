@@ -38,6 +38,9 @@ class EvalConfig:
     protocol: str = "free-view"
     n_views: int = 5  # multi-view: number of fixed viewpoints
     calib_noise: float = 0.0
+    # "1cm,1deg": the policy is told a calibration off by a rigid error of exactly that size
+    # (the camera's centre moved, its orientation turned), directions drawn per episode.
+    calib_error: str | None = None
     view_space: str | None = None  # None: the training store's view space
     n_action_steps: int = 8
     workers: int = 2
@@ -112,7 +115,7 @@ def _make_agent(cfg: EvalConfig, desc: dict):
         from anyview.evaluation.agents import ServedAgent
 
         client = PolicyClient(cfg.server, token_file=cfg.token_file)
-        return ServedAgent(client, cfg.n_action_steps, cfg.calib_noise, estimated=cfg.calib == "estimated")
+        return ServedAgent(client, cfg.n_action_steps, cfg.calib_noise, estimated=cfg.calib == "estimated", calib_error=_error_size(cfg))
     if cfg.checkpoint == "expert":
         policy = ExpertPolicy()
     elif cfg.checkpoint == "random":
@@ -127,7 +130,15 @@ def _make_agent(cfg: EvalConfig, desc: dict):
 
         estimator = load_policy(cfg.estimator)
     self_frames = cfg.self_frames if cfg.calib == "self" else 0
-    return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise, estimator=estimator, self_calib_frames=self_frames)
+    return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise, estimator=estimator, self_calib_frames=self_frames,
+                      calib_error=_error_size(cfg))  # fmt: skip
+
+
+def _error_size(cfg: EvalConfig) -> tuple[float, float] | None:
+    """--calib-error's (metres, degrees); None without it."""
+    from anyview.geometry import calib_error_size
+
+    return calib_error_size(cfg.calib_error, "--calib-error")
 
 
 def _validate_server(cfg: EvalConfig, desc: dict) -> None:
@@ -171,6 +182,11 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
         raise BadConfigError(f"--videos must be >= 0, got {cfg.videos}")
     if not np.isfinite(cfg.calib_noise) or cfg.calib_noise < 0:
         raise BadConfigError(f"--calib-noise must be a finite number >= 0, got {cfg.calib_noise}")
+    if cfg.calib_error is not None:
+        _error_size(cfg)
+        told = [n for n, v in (("--calib-noise", cfg.calib_noise), ("--estimator", cfg.estimator), ("--calib", cfg.calib != "exact")) if v]
+        if told:
+            raise BadConfigError(f"--calib-error and {told[0]} exclude each other: --calib-error perturbs the exact calibration")
     if cfg.sampler is not None or cfg.inference_steps is not None:
         if cfg.checkpoint in REFERENCE_AGENTS:
             raise BadConfigError(f"--sampler / --inference-steps apply to trained policies, not {cfg.checkpoint}")
@@ -313,6 +329,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "view_space": view_space,
         "n_views": cfg.n_views if cfg.protocol == "multi-view" else None,
         "calib_noise": cfg.calib_noise,
+        # The rigid error the policy's calibration was told with (SPEC: physical units); None: none.
+        "calib_error": None if cfg.calib_error is None else dict(zip(("translation_m", "rotation_deg"), _error_size(cfg))),
         "n_action_steps": cfg.n_action_steps,
         "sampler": cfg.sampler,  # None: the policy's trained setting
         "inference_steps": cfg.inference_steps,

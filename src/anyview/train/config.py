@@ -48,6 +48,11 @@ class TrainConfig:
     # Train without the frames whose action repeats the previous one (the expert's settle waits;
     # see FreeViewDataset's drop_idle). Off by default: it changes what the policy imitates.
     drop_idle_frames: bool = False
+    # "3cm,3deg": train with calibration error. Each sample's told calibration is off by a rigid
+    # error up to this size (FreeViewDataset's calib_error), for every policy that reads the
+    # calibration; the camera's true pose and the targets stay exact. None: the store's own.
+    # (policy.calib_noise is the paper's sigma on the 7 numbers, for its twin's Tables 9-11.)
+    calib_error: str | None = None
     policy: PolicyConfig = field(default_factory=PolicyConfig)
 
     def to_dict(self) -> dict:

@@ -85,7 +85,7 @@ def _batches(ds, batch_size: int, seed: int, epoch: int, rank: int = 0, world: i
     for i in range(start * batch_size, len(order) - batch_size + 1, batch_size):
         idx = order[i + rank * local : i + (rank + 1) * local]
         if gather is not None:
-            yield gather(idx)
+            yield gather(idx, epoch=epoch)
             continue
         items = [ds[j] for j in idx]
         yield {k: torch.stack([it[k] for it in items]) for k in items[0]}

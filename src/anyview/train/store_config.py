@@ -10,6 +10,7 @@ from pathlib import Path
 from anyview import distributed as D
 from anyview.data.dataset import FreeViewDataset, Normalizer, split_episodes
 from anyview.errors import BadConfigError
+from anyview.geometry import calib_error_size
 from anyview.policies.base import PolicyConfig
 from anyview.train.config import TrainConfig
 
@@ -26,6 +27,7 @@ def _datasets(
         dataset, episodes=train_eps, n_obs=p.n_obs, horizon=p.horizon, task=task, canonical=canonical, privileged=p.privileged,
         object_target=_object_heads(p), drop_idle=cfg.drop_idle_frames, normalizer=normalizer,
         demo_target=p.aux_demo_target if p.aux_demo_weight > 0 else None,
+        calib_error=calib_error_size(cfg.calib_error, "calib_error"), calib_error_seed=cfg.seed,
     )
     if ds.rgb.shape[1] != p.image_size:
         raise BadConfigError(f"{dataset} has {ds.rgb.shape[1]} px images; the policy expects image_size={p.image_size}")
