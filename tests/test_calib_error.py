@@ -23,7 +23,7 @@ def sizes(told, true):
     return d, np.asarray(a)
 
 
-CAM = geo.pose_to_calib(geo.look_at([1.1, 0.4, 1.3], [0.0, 0.0, 0.8]))
+CAM = geo.pose_to_calib(geo.pose_inv(geo.look_at([1.1, 0.4, 1.3], [0.0, 0.0, 0.8])))  # T_cam_from_base
 
 
 @pytest.mark.parametrize("spec,t,r", [("1cm,1deg", 0.01, 1.0), ("5mm,0.5deg", 0.005, 0.5), ("0.03m,0.05rad", 0.03, np.degrees(0.05)), ("0,0", 0, 0)])
@@ -112,6 +112,8 @@ def test_cli_eval_records_the_error_and_refuses_bad_ones(tmp_path, capsys):
 
     info = json.loads((out / "eval_info.json").read_text())
     assert info["calib_error"] == {"translation_m": 0.01, "rotation_deg": 1.0}
+    cam = info["per_episode"][0]["camera"]  # where the camera stood (plot-views' axes)
+    assert set(cam) == {"distance_m", "azimuth_deg", "elevation_deg", "fovy_deg"} and cam["distance_m"] > 0.3
     assert "calib error 1cm,1deg" in capsys.readouterr().out
     for args, msg in ((["--calib-error", "1,1"], "needs a number >= 0 and a unit"),
                       (["--calib-error", "1cm,1deg", "--calib-noise", "0.01"], "exclude each other")):  # fmt: skip

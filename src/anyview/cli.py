@@ -552,6 +552,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dtype", default="float16", help="weights' storage type: float16 (default, half the size), bfloat16 or float32")
     s.set_defaults(func=_lazy("anyview.release"))
 
+    s = sub.add_parser(
+        "plot-views",
+        help="plot success against the camera's distance, azimuth, elevation and field of view",
+        description="Bin the episodes of one or more evaluations by where their camera stood (relative to the "
+        "workspace centre, as recorded in each episode row of eval_info.json) and plot the success rate per bin with "
+        "its 95%% interval, one line per evaluation; the numbers go to OUT.json beside OUT.",
+    )
+    s.add_argument("evals", nargs="+", metavar="EVAL[=LABEL]", help="an eval folder (or its eval_info.json), optionally "
+                   "with a label for the legend, e.g. outputs/eval_wide=pm_dp")  # fmt: skip
+    s.add_argument("--out", required=True, help="the picture to write (PNG)")
+    s.add_argument("--bins", type=int, default=5, help="bins per axis, equal width over all episodes (default: 5)")
+    s.set_defaults(func=_lazy("anyview.evaluation.view_plot"))
+
     for name, help_text in NOT_YET.items():
         s = sub.add_parser(name, help=f"{help_text} (not implemented yet)", description=f"{help_text} (not implemented yet)")
         s.set_defaults(func=_not_implemented(name))

@@ -289,6 +289,19 @@ def camera_centre(calib: ArrayLike) -> Array:
     return -np.einsum("...ji,...j->...i", t[..., :3, :3], t[..., :3, 3])
 
 
+def camera_placement(calib: ArrayLike, intrinsics: ArrayLike, height: int, around: ArrayLike) -> dict[str, float]:
+    """Where a camera stands relative to the point ``around`` (base frame), in a view space's own
+    terms: distance (m), azimuth about the base z axis from +x and elevation above the horizontal
+    through ``around`` (degrees, as :class:`~anyview.sim.camera.Shell` draws them), and its
+    vertical field of view (degrees) from ``fy`` and the image ``height``."""
+    d = camera_centre(calib) - np.asarray(around, np.float64)
+    r = float(np.linalg.norm(d))
+    fy = float(np.asarray(intrinsics, np.float64)[1])
+    return {"distance_m": r, "azimuth_deg": float(np.degrees(np.arctan2(d[1], d[0]))),
+            "elevation_deg": float(np.degrees(np.arcsin(d[2] / r))) if r > 0 else 0.0,
+            "fovy_deg": float(np.degrees(2.0 * np.arctan(0.5 * height / fy)))}  # fmt: skip
+
+
 def check_camera_pose(extrinsics: ArrayLike | None, calib: ArrayLike | None, tol: float = 1e-4) -> None:
     """Raise ``ValueError`` naming what is wrong with a camera's calibration: ``extrinsics``
     (T_cam_from_base, 4x4) that is not a rigid transform, a ``calib`` (7) whose quaternion is not

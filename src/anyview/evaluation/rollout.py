@@ -14,6 +14,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from anyview import geometry as geo
+
 PROTOCOLS = ("free-view", "multi-view")
 
 
@@ -68,9 +70,18 @@ def run_episode(env, agent, spec: EpisodeSpec, camera=None, record: bool = False
     row = {**asdict(spec), "success": bool(info["success"]), "failure": bool(info["failure"]), "steps": steps,
            "final_state": [round(float(x), 6) for x in obs["state"]]}  # fmt: skip
     row["object_spread"] = float(row["object_spread"])
+    row["camera"] = _placement(env, obs)
     if hasattr(agent, "episode_extras"):
         row.update(agent.episode_extras())
     return {"row": row, "frames": frames if record else None}
+
+
+def _placement(env, obs: dict) -> dict[str, float]:
+    """The episode's camera relative to the centre of the task's workspace (plot-views' axes)."""
+    ws = env.task.workspace
+    centre = (np.asarray(ws.lo, np.float64) + np.asarray(ws.hi, np.float64)) / 2.0
+    p = geo.camera_placement(obs["calib"], obs["intrinsics"], env.height, centre)
+    return {k: round(v, 4) for k, v in p.items()}
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
