@@ -122,3 +122,27 @@ def test_cli_eval_records_the_error_and_refuses_bad_ones(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
     with pytest.raises(BadConfigError):
         evaluate(EvalConfig("expert", "lift_cube", episodes=1, calib_error="2cm"), tmp_path / "y", progress=False)
+
+
+def test_self_calibration_refines_the_told_rough_calibration(monkeypatch):
+    """--calib self with --calib-error: the markerless fit starts from the rough calibration the
+    cell was given, and the policy is told that one until a fit succeeds (never the true one)."""
+    import anyview.markerless as mk
+
+    starts = []
+
+    def refuse(frames, intrinsics, robot, config=None, where="", start=None):
+        starts.append(start)
+        raise mk.MarkerlessError("the fit did not converge")
+
+    monkeypatch.setattr(mk, "fit_episode", refuse)
+    agent = ChunkAgent(policy=None, n_obs=2, n_action_steps=1, self_calib_frames=2, calib_error=(0.03, 3.0))
+    agent.reset(11)
+    obs = {"calib": CAM.copy(), "depth": np.zeros((8, 8), np.uint16), "joints": np.zeros(9), "intrinsics": np.array([8.0, 8.0, 3.5, 3.5])}
+    agent._update_self_calib(obs)
+    told = agent.told_calib(obs)
+    dist, ang = sizes(told, CAM)
+    np.testing.assert_allclose(dist, 0.03, atol=1e-9)
+    np.testing.assert_allclose(ang, 3.0, atol=1e-5)
+    np.testing.assert_allclose(starts[0], geo.calib_to_pose(told))  # the fit started from it
+    assert agent.self_failures and "did not converge" in agent.self_failures[0]

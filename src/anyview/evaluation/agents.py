@@ -81,7 +81,9 @@ class ChunkAgent:
         policy is told the estimate fitted to the episode's own first K frames (depth and joint
         positions; refitted as each arrives, then kept), never the true calibration.
         ``calib_error`` (metres, degrees): the policy is told a calibration off by a rigid error of
-        exactly that size, in directions drawn per episode (``--calib-error``)."""
+        exactly that size, in directions drawn per episode (``--calib-error``); with
+        ``self_calib_frames``, that rough calibration is what the markerless fit starts from and
+        what the policy is told until a fit succeeds."""
         if n_action_steps < 1:
             raise ValueError(f"n_action_steps must be >= 1, got {n_action_steps}")
         self.policy = policy
@@ -142,13 +144,18 @@ class ChunkAgent:
             return
         self.self_frames.append(Frame(np.asarray(obs["depth"]), np.asarray(obs["joints"], np.float64), len(self.self_frames)))
         # From the last estimate once there is one (the first frames differ little, so the coarse
-        # search has little motion to go on), else from the coarse search. A frame that does not
-        # show the robot is left out, as `anyview calibrate --markerless` does.
-        start = None if self.estimate is None else geo.calib_to_pose(self.estimate)
+        # search has little motion to go on), else from the calibration the cell was given (with
+        # --calib-error: a rough one to refine), else from the coarse search. A frame that does
+        # not show the robot is left out, as `anyview calibrate --markerless` does.
+        given = None if self.calib_shift is None else told_calib(np.asarray(obs["calib"], np.float64), self.calib_shift)
+        first = self.estimate if self.estimate is not None else given
+        start = None if first is None else geo.calib_to_pose(first)
         try:
             r, _ = fit_episode(self.self_frames, obs["intrinsics"], self._robot_mesh, start=start)
-        except MarkerlessError as e:  # keep the last estimate (none yet: the robot waits a step)
+        except MarkerlessError as e:  # keep the last estimate (none yet: the given one, else the robot waits a step)
             self.self_failures.append(f"after {len(self.self_frames)} frames: {e}")
+            if self.estimate is None and given is not None:
+                self.estimate = given
             return
         self.self_fit, self.estimate = r, np.asarray(r.calib, np.float64)
         if "calib" in obs:

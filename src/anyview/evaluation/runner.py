@@ -184,9 +184,10 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
         raise BadConfigError(f"--calib-noise must be a finite number >= 0, got {cfg.calib_noise}")
     if cfg.calib_error is not None:
         _error_size(cfg)
-        told = [n for n, v in (("--calib-noise", cfg.calib_noise), ("--estimator", cfg.estimator), ("--calib", cfg.calib != "exact")) if v]
+        told = [n for n, v in (("--calib-noise", cfg.calib_noise), ("--estimator", cfg.estimator), ("--calib estimated", cfg.calib == "estimated")) if v]
         if told:
-            raise BadConfigError(f"--calib-error and {told[0]} exclude each other: --calib-error perturbs the exact calibration")
+            raise BadConfigError(f"--calib-error and {told[0]} exclude each other: --calib-error perturbs the exact calibration "
+                                 "(with --calib self: the rough calibration the fit refines)")
     if cfg.sampler is not None or cfg.inference_steps is not None:
         if cfg.checkpoint in REFERENCE_AGENTS:
             raise BadConfigError(f"--sampler / --inference-steps apply to trained policies, not {cfg.checkpoint}")
@@ -336,6 +337,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "inference_steps": cfg.inference_steps,
         "calib_source": "self" if cfg.calib == "self" else "estimated" if cfg.estimator or cfg.calib == "estimated" else "exact",
         "self_frames": cfg.self_frames if cfg.calib == "self" else None,  # markerless fit from the first K frames
+        # Where that fit started: the told calibration (--calib-error's rough one, refined) or the coarse search.
+        "self_start": ("told" if cfg.calib_error else "coarse search") if cfg.calib == "self" else None,
         "in_sample": cfg.in_sample,  # True: the training scenes themselves, not unseen ones
         "background_removal": desc.get("background_removal", "none"),  # the checkpoint's setting
         "privileged": desc.get("privileged", False),  # sim-only object poses in the policy's state
