@@ -146,3 +146,21 @@ def test_self_calibration_refines_the_told_rough_calibration(monkeypatch):
     np.testing.assert_allclose(ang, 3.0, atol=1e-5)
     np.testing.assert_allclose(starts[0], geo.calib_to_pose(told))  # the fit started from it
     assert agent.self_failures and "did not converge" in agent.self_failures[0]
+
+
+def test_self_calibration_takes_one_frame_every_n_steps(monkeypatch):
+    import anyview.markerless as mk
+
+    seen = []
+
+    def record(frames, intrinsics, robot, config=None, where="", start=None):
+        seen.append([int(f.depth[0, 0]) for f in frames])
+        raise mk.MarkerlessError("the fit did not converge")
+
+    monkeypatch.setattr(mk, "fit_episode", record)
+    agent = ChunkAgent(policy=None, n_obs=2, n_action_steps=1, self_calib_frames=3, calib_error=(0.01, 1.0), self_calib_every=4)
+    agent.reset(3)
+    for step in range(20):  # the step number written into each frame's depth, to see which the fit got
+        obs = {"calib": CAM.copy(), "depth": np.full((8, 8), step, np.uint16), "joints": np.zeros(9), "intrinsics": np.array([8.0, 8.0, 3.5, 3.5])}
+        agent._update_self_calib(obs)
+    assert seen == [[0], [0, 4], [0, 4, 8]]  # steps 0, 4 and 8, then K = 3 frames are in

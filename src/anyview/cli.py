@@ -166,7 +166,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         use_ema=not args.no_ema, sampler=args.sampler, inference_steps=args.inference_steps,
         estimator=args.estimator if args.server else _estimator(args),
         server=args.server, token_file=args.token_file, calib=args.calib, in_sample=args.in_sample,
-        self_frames=args.self_frames,
+        self_frames=args.self_frames, self_every=args.self_every,
     )  # fmt: skip
     info = evaluate(cfg, args.out)
     a = info["aggregated"]
@@ -380,6 +380,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "frames (depth and joint positions), with no calibration given (default: exact)")  # fmt: skip
     s.add_argument("--self-frames", type=int, default=4, help="--calib self: frames of the episode the markerless "
                    "fit uses, refitted as each arrives (default: %(default)s)")  # fmt: skip
+    s.add_argument("--self-every", type=int, default=1, help="--calib self: take one of those frames every this many "
+                   "control steps from the first, so the arm has moved between them (default: %(default)s, the first "
+                   "frames); with --calib-error the policy acts on that rough calibration meanwhile")  # fmt: skip
     _add(s, "--estimator")
     s.add_argument("--in-sample", action="store_true", help="diagnostic: evaluate on the training store's own scenes, its validation episodes among them "
                    "(every seed must be one of its seeds, e.g. --seed 0); the generalisation gap against unseen seeds. "

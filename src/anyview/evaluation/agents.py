@@ -74,7 +74,8 @@ class ChunkAgent:
     """Runs a chunk-predicting policy one control step at a time."""
 
     def __init__(self, policy, n_obs: int, n_action_steps: int, calib_noise: float = 0.0, device: str = "cpu",
-                 estimator=None, self_calib_frames: int = 0, calib_error: tuple[float, float] | None = None):  # fmt: skip
+                 estimator=None, self_calib_frames: int = 0, calib_error: tuple[float, float] | None = None,
+                 self_calib_every: int = 1):  # fmt: skip
         """``estimator``: a trained calibration estimator (issue 10); the policy is then told the
         running mean of its per-frame estimates over the episode instead of the true calibration.
         ``self_calib_frames`` K > 0: markerless self-calibration (issue 34, ``--calib self``); the
@@ -83,7 +84,9 @@ class ChunkAgent:
         ``calib_error`` (metres, degrees): the policy is told a calibration off by a rigid error of
         exactly that size, in directions drawn per episode (``--calib-error``); with
         ``self_calib_frames``, that rough calibration is what the markerless fit starts from and
-        what the policy is told until a fit succeeds."""
+        what the policy is told until a fit succeeds. ``self_calib_every`` N: the fit takes one
+        frame every N control steps from the first (1: the first K frames), so that the frames see
+        the arm in other poses; without a given calibration the robot holds until a first fit."""
         if n_action_steps < 1:
             raise ValueError(f"n_action_steps must be >= 1, got {n_action_steps}")
         self.policy = policy
@@ -99,6 +102,7 @@ class ChunkAgent:
         self.privileged = is_privileged(policy)
         self.state_dim = getattr(policy.config, "state_dim", None) if self.privileged else None
         self.self_calib_frames = int(self_calib_frames)
+        self.self_calib_every = int(self_calib_every)  # control steps between the fit's frames
         self._robot_mesh = None  # built from the first episode's env, then reused
 
     def reset(self, seed: int, env=None) -> None:
@@ -122,6 +126,7 @@ class ChunkAgent:
             if self._robot_mesh is None:
                 self._robot_mesh = RobotMesh.from_scene(env.scene) if env is not None else RobotMesh.panda()
             self.self_frames: list = []
+            self.steps = 0  # control steps of the episode so far
             self.self_fit = None  # the last FitResult
             self.self_failures: list[str] = []
         if hasattr(self.policy, "reset"):
@@ -140,7 +145,8 @@ class ChunkAgent:
         from anyview.markerless import Frame, MarkerlessError, fit_episode
         from anyview.policies.calib_est.modeling import calib_errors
 
-        if len(self.self_frames) >= self.self_calib_frames:
+        step, self.steps = self.steps, self.steps + 1
+        if len(self.self_frames) >= self.self_calib_frames or step % self.self_calib_every:
             return
         self.self_frames.append(Frame(np.asarray(obs["depth"]), np.asarray(obs["joints"], np.float64), len(self.self_frames)))
         # From the last estimate once there is one (the first frames differ little, so the coarse

@@ -53,7 +53,8 @@ class EvalConfig:
     server: str | None = None  # ws://HOST:PORT of `anyview serve`: evaluate the served policy
     token_file: str | None = None  # the server's --token-file
     calib: str = "exact"  # exact | estimated | self; with ``server``, estimated uses the server's --estimator
-    self_frames: int = 4  # calib "self": the markerless estimate is fitted to the episode's first K frames
+    self_frames: int = 4  # calib "self": the markerless estimate is fitted to K of the episode's frames,
+    self_every: int = 1  # one every this many control steps from the first (1: the first K)
     # Evaluate on the training store's own scenes (cameras and object placements) on purpose: the
     # in-sample half of a generalisation gap. Never a Table cell; eval_info.json says so.
     in_sample: bool = False
@@ -131,7 +132,7 @@ def _make_agent(cfg: EvalConfig, desc: dict):
         estimator = load_policy(cfg.estimator)
     self_frames = cfg.self_frames if cfg.calib == "self" else 0
     return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise, estimator=estimator, self_calib_frames=self_frames,
-                      calib_error=_error_size(cfg))  # fmt: skip
+                      calib_error=_error_size(cfg), self_calib_every=cfg.self_every)  # fmt: skip
 
 
 def _error_size(cfg: EvalConfig) -> tuple[float, float] | None:
@@ -166,8 +167,8 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
         clash = [n for n, v in (("--server", cfg.server), ("--estimator", cfg.estimator), ("--calib-noise", cfg.calib_noise)) if v]
         if clash:
             raise BadConfigError(f"--calib self and {clash[0]} exclude each other: the policy is told the markerless estimate")
-        if cfg.self_frames < 1:
-            raise BadConfigError(f"--self-frames must be >= 1, got {cfg.self_frames}")
+        if cfg.self_frames < 1 or cfg.self_every < 1:
+            raise BadConfigError(f"--self-frames and --self-every must be >= 1, got {cfg.self_frames} and {cfg.self_every}")
         from anyview.markerless import registration
 
         registration()  # without small_gicp: one line now, not in every worker
@@ -336,7 +337,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "sampler": cfg.sampler,  # None: the policy's trained setting
         "inference_steps": cfg.inference_steps,
         "calib_source": "self" if cfg.calib == "self" else "estimated" if cfg.estimator or cfg.calib == "estimated" else "exact",
-        "self_frames": cfg.self_frames if cfg.calib == "self" else None,  # markerless fit from the first K frames
+        "self_frames": cfg.self_frames if cfg.calib == "self" else None,  # markerless fit from K frames,
+        "self_every": cfg.self_every if cfg.calib == "self" else None,  # one every this many steps
         # Where that fit started: the told calibration (--calib-error's rough one, refined) or the coarse search.
         "self_start": ("told" if cfg.calib_error else "coarse search") if cfg.calib == "self" else None,
         "in_sample": cfg.in_sample,  # True: the training scenes themselves, not unseen ones
