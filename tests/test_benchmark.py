@@ -283,3 +283,15 @@ def test_a_run_trained_with_another_preset_is_flagged(tmp_path, monkeypatch):
     J._write_json(run.marker(root), {"status": "done"})  # recorded before the digest existed
     assert J.stale_presets([run], root) == []
     assert J.preset_digest("no_such_preset") is None
+
+
+def test_any_view_trains_once_per_training_space_and_tests_every_space():
+    tables = build_suite("any_view", "cpu", ["pick_cube"], ["pm_dp"])
+    (t,) = tables
+    assert t.rows == ["PM-DP (ours), trained on default", "PM-DP (ours), trained on wide"]
+    assert t.cols == ["default", "wide", "paper", "y2"] and len(t.cells) == 8
+    runs = {c.job.deps[0].hash for c in t.cells}  # each evaluation's training run
+    assert len(runs) == 2  # one per training space, shared by its four test spaces
+    stores = {c.job.deps[0].deps[0].config["view_space"] for c in t.cells}
+    assert stores == {"default", "wide"}
+    assert sorted({c.job.config["view_space"] for c in t.cells}) == ["default", "paper", "wide", "y2"]

@@ -312,6 +312,28 @@ def view_space(b: Builder, tasks, methods) -> list[Table]:
     return [head, *tables]
 
 
+ANY_VIEW_TRAIN = ("default", "wide")  # where the policy's cameras came from
+ANY_VIEW_TEST = ("default", "wide", "paper", "y2")  # where it is tested (issue 35)
+
+
+def any_view(b: Builder, tasks, methods) -> list[Table]:
+    """Train once per training space and evaluate every test space: rows are method and
+    training space, columns the test space (`anyview plot-views` on its evaluations gives
+    success against camera distance and azimuth)."""
+    tables = []
+    for t in tasks:
+        cells, rows = [], []
+        for m in methods:
+            for tr in ANY_VIEW_TRAIN:
+                run = b.train(m, b.dataset(t, view_space=tr))
+                row = f"{LABEL[m]}, trained on {tr}"
+                rows.append(row)
+                cells += [Cell(row, te, b.eval(run, view_space=te), {"task": t, "method": m, "train_space": tr, "test_space": te})
+                          for te in ANY_VIEW_TEST]  # fmt: skip
+        tables.append(Table(f"Any view: {t}, rows method and training space, columns test space", rows, list(ANY_VIEW_TEST), cells))
+    return tables
+
+
 def data_size(b: Builder, tasks, methods) -> list[Table]:
     sizes = [str(n) for n in b.scale.data_sizes]
     tables = []
@@ -456,6 +478,7 @@ SUITES = {
     "table2": Suite(table2, PAPER_TASKS, ("bct", "act", "dp", "fp", "dp3", "cal_dp", "pm_dp", "pm_dp_plane"), "methods x tasks, free-view free-object (Table 2)"),
     "structure": Suite(structure, ("pull_drawer", "push_stick", "arrange_bottle"), None, "Cal. DP structure ablation (Table 3)"),
     "view_space": Suite(view_space, ("pick_cube", "classify_fruits"), ("dp", "cal_dp"), "observation-space ablation and train/test mismatch (Tables 4, 6, 7)"),
+    "any_view": Suite(any_view, ("pick_cube", "push_stick"), ("pm_dp", "dp", "cal_dp_lifted_scratch"), "train on default and on wide, test on default, wide, paper and y2 (issue 35)"),
     "data_size": Suite(data_size, ("pick_cube",), ("dp", "cal_dp"), "success and training time against the number of episodes (Figure 6)"),
     "lr": Suite(lr, ("pick_cube", "classify_fruits", "push_stick"), None, "DP learning rate (Table 8)"),
     "calib_noise": Suite(calib_noise, _NOISE_TASKS, None, "calibration noise in stage-2 training and at test (Tables 9-11)"),
