@@ -14,13 +14,13 @@ from anyview.data.generate import generate
 from anyview.errors import BadConfigError
 from anyview.evaluation import EvalConfig, evaluate
 from anyview.evaluation.agents import ChunkAgent
+from anyview.policies.calib_est.modeling import calib_errors
 
 
 def sizes(told, true):
-    """(centre distance in metres, rotation angle in degrees) between two calibrations."""
-    d = np.atleast_1d(np.linalg.norm(geo.camera_centre(told) - geo.camera_centre(true), axis=-1))
-    a = [geo.rotation_angle_deg(geo.calib_to_pose(x), geo.calib_to_pose(y)) for x, y in zip(np.atleast_2d(told), np.atleast_2d(true))]
-    return d, np.asarray(a)
+    """(centre distances in metres, rotation angles in degrees) between rows of calibrations."""
+    errs = [calib_errors(x, y) for x, y in zip(np.atleast_2d(told), np.atleast_2d(true))]
+    return np.asarray([e["centre_mm"] / 1000.0 for e in errs]), np.asarray([e["rot_deg"] for e in errs])
 
 
 CAM = geo.pose_to_calib(geo.pose_inv(geo.look_at([1.1, 0.4, 1.3], [0.0, 0.0, 0.8])))  # T_cam_from_base

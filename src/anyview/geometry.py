@@ -275,10 +275,8 @@ def calib_with_error(calib: ArrayLike, shift: ArrayLike, rotvec: ArrayLike) -> A
     its centre moved by ``shift`` [..., 3] (base frame, metres) and its orientation turned by
     ``rotvec`` [..., 3] (base frame, about its own centre). A bumped or hurriedly calibrated
     camera is wrong this way; ``|shift|`` and ``|rotvec|`` are the error's sizes exactly."""
-    t = calib_to_pose(calib)
-    r_cb = t[..., :3, :3]
-    r_bc = np.swapaxes(r_cb, -1, -2)
-    centre = -np.einsum("...ij,...j->...i", r_bc, t[..., :3, 3]) + np.asarray(shift, np.float64)
+    r_bc = np.swapaxes(calib_to_pose(calib)[..., :3, :3], -1, -2)
+    centre = camera_centre(calib) + np.asarray(shift, np.float64)
     r_cb_told = np.swapaxes(quat_to_mat(quat_from_rotvec(rotvec)) @ r_bc, -1, -2)
     return pose_to_calib(make_pose(r_cb_told, -np.einsum("...ij,...j->...i", r_cb_told, centre)))
 

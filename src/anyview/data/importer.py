@@ -149,21 +149,10 @@ def read_joints(episode: Path) -> tuple[np.ndarray, Path] | None:
 
 def read_table(episode: Path, name: str) -> tuple[np.ndarray, Path]:
     """``name.npy`` or ``name.csv`` of an episode as float [T, 9], checked; and its path."""
-    found = [episode / f"{name}{s}" for s in (".npy", ".csv") if (episode / f"{name}{s}").exists()]
-    if not found:
+    path = table_path(episode, name)
+    if path is None:
         _fail(episode / f"{name}.npy", f"missing (write the episode's {name} as {name}.npy or {name}.csv, [T, 9])")
-    if len(found) > 1:
-        _fail(episode, f"has both {name}.npy and {name}.csv; keep one")
-    path = found[0]
-    if path.suffix == ".csv":
-        a = _read_csv(path)
-    else:
-        try:
-            a = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as e:
-            _fail(path, f"is not a readable .npy array ({e})")
-        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-            _fail(path, f"has dtype {a.dtype}, expected numbers")
+    a = _load_table(path)
     if a.ndim != 2 or a.shape[1] != 9:
         _fail(path, f"has shape {tuple(a.shape)}, expected [T, 9] ({STATE_COLUMNS})")
     if len(a) == 0:

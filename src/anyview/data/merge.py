@@ -28,6 +28,16 @@ from anyview.data.store import (
 )
 
 
+def _one_width(roots, width_of, array: str, why: str) -> int | None:
+    """The one width of an optional per-frame array over all shards (None: none has it); shards
+    that disagree are refused, naming ``why``."""
+    widths = {width_of(r) for r in roots}
+    if len(widths) > 1:
+        shown = sorted("none" if w is None else str(w) for w in widths)
+        raise StoreError(f"shards disagree on {array} (widths {shown}): {why}; regenerate those shards")
+    return widths.pop()
+
+
 def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bool = True) -> dict:
     roots = [open_store(p) for p in shards]
     attrs = [dict(r.attrs) for r in roots]
@@ -40,24 +50,10 @@ def merge(shards: list[str | Path], out: str | Path, episodes: int, progress: bo
     if len(canonical) > 1:
         raise StoreError("shards disagree on canonical_view: some were generated with --canonical-view, some without")
     camera = tuple(roots[0][f"meta/{k}"][...] for k in CANONICAL_CAMERA) if canonical == {True} else None
-    # The privileged object poses (data/object_state): all shards or none, of one width.
-    widths = {object_state_dim(r) for r in roots}
-    if len(widths) > 1:
-        shown = sorted("none" if w is None else str(w) for w in widths)
-        raise StoreError(
-            f"shards disagree on data/object_state (widths {shown}): some were resumed from stores "
-            "made before it was recorded; regenerate those shards"
-        )
-    k_obj = widths.pop()
-    # The robot's joint positions (data/joints): all shards or none, as for data/object_state.
-    j_dims = {joints_dim(r) for r in roots}
-    if len(j_dims) > 1:
-        shown = sorted("none" if w is None else str(w) for w in j_dims)
-        raise StoreError(
-            f"shards disagree on data/joints (widths {shown}): some were resumed from schema version 1 "
-            "stores, made before joints were recorded; regenerate those shards"
-        )
-    j_dim = j_dims.pop()
+    # The privileged object poses and the robot's joint positions: all shards or none, of one width.
+    k_obj = _one_width(roots, object_state_dim, "data/object_state", "some were resumed from stores made before it was recorded")
+    j_dim = _one_width(roots, joints_dim, "data/joints",
+                       "some were resumed from schema version 1 stores, made before joints were recorded")  # fmt: skip
     got = sorted(a.get("shard", [0, 1])[0] for a in attrs)
     if got != list(range(n)) or any(a.get("shard", [0, 1])[1] != n for a in attrs):
         raise StoreError(f"need shards 0..{n - 1} of {n} exactly once, got indices {got}")

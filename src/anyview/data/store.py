@@ -427,9 +427,9 @@ class StoreWriter:
         elif any(k in episode for k in CANONICAL_DATA):
             raise StoreError("this episode has canonical-view frames but the store was created without them")
         k_obj = self.object_state_dim
-        self._check_object_state(episode, n, k_obj)
+        self._check_optional(episode, OBJECT_STATE, n, k_obj)
         j_dim = self.joints_dim
-        self._check_joints(episode, n, j_dim)
+        self._check_optional(episode, JOINTS, n, j_dim)
         for name in DATA:
             self.root[f"data/{name}"].append(np.asarray(episode[name], dtype=DATA[name].dtype))
         if self.canonical:
@@ -449,34 +449,21 @@ class StoreWriter:
         return joints_dim(self.root)
 
     @staticmethod
-    def _check_joints(episode: dict, n: int, j: int | None) -> None:
-        # Checked before anything is written: a refused episode leaves the store as it was.
-        if j is None:
-            if JOINTS in episode:
-                raise StoreError(f"this episode has {JOINTS} but the store was created without data/{JOINTS}")
+    def _check_optional(episode: dict, name: str, n: int, width: int | None) -> None:
+        """An optional per-frame array (data/object_state, data/joints): present exactly when the
+        store records it, [n, width] and finite. Checked before anything is written: a refused
+        episode leaves the store as it was."""
+        if width is None:
+            if name in episode:
+                raise StoreError(f"this episode has {name} but the store was created without data/{name}")
             return
-        if JOINTS not in episode:
-            raise StoreError(f"the store records data/{JOINTS} [N, {j}] but the episode has no {JOINTS}")
-        v = np.asarray(episode[JOINTS])
-        if v.shape != (n, j):
-            raise StoreError(f"{JOINTS} of the episode has shape {v.shape}, expected {(n, j)}")
+        if name not in episode:
+            raise StoreError(f"the store records data/{name} [N, {width}] but the episode has no {name}")
+        v = np.asarray(episode[name])
+        if v.shape != (n, width):
+            raise StoreError(f"{name} of the episode has shape {v.shape}, expected {(n, width)}")
         if not np.all(np.isfinite(v)):
-            raise StoreError(f"{JOINTS} of the episode contains NaN or inf")
-
-    @staticmethod
-    def _check_object_state(episode: dict, n: int, k: int | None) -> None:
-        # Checked before anything is written: a refused episode leaves the store as it was.
-        if k is None:
-            if OBJECT_STATE in episode:
-                raise StoreError(f"this episode has {OBJECT_STATE} but the store was created without data/{OBJECT_STATE}")
-            return
-        if OBJECT_STATE not in episode:
-            raise StoreError(f"the store records data/{OBJECT_STATE} [N, {k}] but the episode has no {OBJECT_STATE}")
-        v = np.asarray(episode[OBJECT_STATE])
-        if v.shape != (n, k):
-            raise StoreError(f"{OBJECT_STATE} of the episode has shape {v.shape}, expected {(n, k)}")
-        if not np.all(np.isfinite(v)):
-            raise StoreError(f"{OBJECT_STATE} of the episode contains NaN or inf")
+            raise StoreError(f"{name} of the episode contains NaN or inf")
 
     def _check_canonical(self, episode: dict, n: int) -> None:
         # Checked before anything is written: a refused episode leaves the store as it was.
