@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install demo test coverage test-all bench clean lerobot-env test-lerobot
+.PHONY: install demo test test-durations coverage test-all bench clean lerobot-env test-lerobot
 
 # torch goes in first, pinned to the CPU wheel a CPU machine carries (unpinned, pip would
 # fetch a multi-GB CUDA build); a torch already in .venv (e.g. a CUDA build) is kept.
@@ -28,15 +28,23 @@ demo: $(STAMP)
 # One pytest worker per core (TEST_WORKERS=1 for one process); --dist loadfile keeps each test
 # file in one worker, so its module fixtures (tiny stores, trained runs) are built once.
 TEST_WORKERS ?= auto
+# --no-loadscope-reorder: keep conftest.py's order (longest files first) instead of xdist's (most tests first).
+XDIST := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow" -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -q -m "not slow" $(XDIST)
+
+# Rewrites tests/durations.json (seconds per test file), by which conftest.py starts the longest
+# files first; rerun it when files grow or move.
+test-durations: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow" $(XDIST) --record-durations tests/durations.json
 
 # `make test` with the line coverage of src/anyview (terminal summary, and coverage.json).
 coverage: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow" -n $(TEST_WORKERS) --dist loadfile --cov=anyview --cov-report=term --cov-report=json:coverage.json
+	$(BIN)/python -m pytest -q -m "not slow" $(XDIST) --cov=anyview --cov-report=term --cov-report=json:coverage.json
 
 test-all: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -q $(XDIST)
 
 # LeRobot 0.4.4, the newest release for Python 3.11, in a venv of its own: its pins (torch<2.11,
 # torchvision<0.26) clash with ours. Only the `lerobot` tests use it (tests/test_lerobot.py: an

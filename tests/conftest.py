@@ -1,9 +1,61 @@
-"""Import anyview before anything imports mujoco, so the headless GL backend is chosen."""
+"""Import anyview before anything imports mujoco, so the headless GL backend is chosen.
+
+In the parallel run (`make test`: pytest-xdist, one worker per core, one file per worker at a
+time) the test files run longest first (tests/durations.json, seconds per file, written by
+`make test-durations`), so that no long file starts last and leaves the other core idle. The
+Makefile passes --no-loadscope-reorder, which keeps this order instead of xdist's (by count).
+"""
+
+import json
+from collections import defaultdict
+from pathlib import Path
 
 import pytest
 import torch
 
 import anyview  # noqa: F401
+
+DURATIONS = Path(__file__).with_name("durations.json")
+
+
+def pytest_addoption(parser):
+    parser.addoption("--record-durations", metavar="PATH", help="write each test file's total seconds to PATH (JSON)")
+
+
+def _file(nodeid: str) -> str:
+    return nodeid.split("::", 1)[0]
+
+
+def pytest_collection_modifyitems(config, items):
+    """Longest files first (a stable sort: within a file, the written order). A file not in
+    durations.json counts as the longest, so a new file is never the one that runs alone at
+    the end."""
+    try:
+        seconds = json.loads(DURATIONS.read_text())
+    except (OSError, ValueError):
+        return
+    unknown = max(seconds.values(), default=0.0) + 1.0
+    items.sort(key=lambda item: -seconds.get(_file(item.nodeid), unknown))
+
+
+class _Recorder:
+    def __init__(self, path: str):
+        self.path = Path(path)
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    def pytest_runtest_logreport(self, report):
+        self.seconds[_file(report.nodeid)] += report.duration
+
+    def pytest_sessionfinish(self, session):
+        ranked = dict(sorted(((f, round(s, 1)) for f, s in self.seconds.items()), key=lambda kv: -kv[1]))
+        self.path.write_text(json.dumps(ranked, indent=1) + "\n")
+
+
+def pytest_configure(config):
+    # The controller sees every worker's reports; a worker records nothing.
+    path = config.getoption("--record-durations")
+    if path and not hasattr(config, "workerinput"):
+        config.pluginmanager.register(_Recorder(path), "anyview-durations")
 
 
 @pytest.fixture(scope="module")
