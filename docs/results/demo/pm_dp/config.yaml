@@ -324,6 +324,7 @@ prefetch: true
 seed: 0
 threads: 2
 drop_idle_frames: false
+calib_error: null
 policy:
   policy: dp
   n_obs: 2
@@ -388,7 +389,11 @@ policy:
   bg_margin: 0.01
   bg_colour_lo: null
   bg_colour_hi: null
-  aux_object_weight: 1.0
+  aux_demo_weight: 1.0
+  aux_demo_target: next_event
+  aux_demo_frame: auto
+  aux_demo_dim: 3
+  aux_object_weight: 0.0
   aux_object_frame: auto
   aux_objects: all
   aux_object_dim: 3
