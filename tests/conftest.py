@@ -4,16 +4,26 @@ In the parallel run (`make test`: pytest-xdist, one worker per core, one file pe
 time) the test files run longest first (tests/durations.json, seconds per file, written by
 `make test-durations`), so that no long file starts last and leaves the other core idle. The
 Makefile passes --no-loadscope-reorder, which keeps this order instead of xdist's (by count).
+With more than one worker each runs torch on one thread (its subprocesses too, through
+OMP_NUM_THREADS): two workers of two spinning OpenMP threads each on two cores wait on each
+other. Tiny stores are generated once per run and copied to each test that asks
+(tests/store_cache.py).
 """
 
 import json
+import os
 from collections import defaultdict
 from pathlib import Path
 
 import pytest
+import store_cache
 import torch
 
 import anyview  # noqa: F401
+
+if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    torch.set_num_threads(1)
 
 DURATIONS = Path(__file__).with_name("durations.json")
 
@@ -67,3 +77,11 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _store_cache(tmp_path_factory):
+    """The cache of store_cache.generate: under xdist the workers' temporary folders share one
+    parent, this run's own."""
+    base = tmp_path_factory.getbasetemp()
+    store_cache.set_root((base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "store-cache")

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from policy_helpers import fit_one_batch, predict, tiny_normalizer
+from store_cache import generate as cached_generate
 
 from anyview import geometry as geo
 from anyview.data.dataset import Normalizer
@@ -222,10 +223,8 @@ def test_point_cloud_lands_on_the_cube() -> None:
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
-    from anyview.data.generate import generate
-
     path = tmp_path_factory.mktemp("baselines") / "t.zarr"
-    generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
     return path
 
 

@@ -23,7 +23,7 @@ TINY_TRAIN = (
     "threads=1", "policy.image_size=32", "policy.crop=28", "policy.encoder_dim=16", "policy.state_embed_dim=16", "policy.down_dims=[16,32,64]",
     "policy.diffusion_step_embed_dim=16", "policy.n_groups=4", "policy.num_inference_steps=2", "policy.n_obs=2",
 )  # fmt: skip
-TINY = Scale("tiny", "cpu", 32, 2, 2, (1, 2), train_overrides=TINY_TRAIN, videos=0)
+TINY = Scale("tiny", "cpu", 32, 2, 1, (1, 2), train_overrides=TINY_TRAIN, videos=0)  # one evaluation episode: every job still runs
 
 
 @pytest.fixture()
@@ -104,7 +104,7 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, tmp_path):
     assert len(links) == 2
     for link in links:
         info = json.loads((root / link).read_text())
-        assert info["aggregated"]["n_episodes"] == 2 and info["seeds"] == [100000, 100001]
+        assert info["aggregated"]["n_episodes"] == 1 and info["seeds"] == [100000]
         shown = f"{info['aggregated']['pc_success']:.0f}%"
         assert f"[{shown} (" in md
     with open(root / "results.csv") as f:
@@ -118,7 +118,7 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, tmp_path):
     assert list((root / "plots").glob("table2_tiny_0.png"))
     # Means, the paired margin on the same seeds, and what the task cost.
     pc = {x["row"]: float(x["pc_success"]) for x in rows}
-    assert f"| Cal. DP − DP | lift_cube | 2 | {pc['Cal. DP'] - pc['DP']:+.1f} |" in md
+    assert f"| Cal. DP − DP | lift_cube | 1 | {pc['Cal. DP'] - pc['DP']:+.1f} |" in md
     assert re.search(r"\| lift_cube \| 100\.0% \(2 of 2\) \| [0-9.]+, [0-9]+, [0-9.]+ \|", md)
 
     # The published copy (benchmarks/publish_benchmark.py) keeps every link of results.md, not the stores.

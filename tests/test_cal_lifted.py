@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from policy_helpers import TINY_DIFFUSION, TINY_HORIZON, TINY_N_OBS, predict, tiny_normalizer, train_steps
+from store_cache import generate as cached_generate
 
 from anyview import geometry as geo
 from anyview.errors import BadConfigError, UnknownNameError
@@ -203,7 +204,7 @@ def test_stage2_on_another_store_keeps_stage1s_normaliser(tmp_path) -> None:
     from anyview.data.generate import generate
     from anyview.train import TrainConfig, load_checkpoint, train
 
-    generate("pick_cube", 3, tmp_path / "a.zarr", image_size=32, workers=1, progress=False)
+    cached_generate("pick_cube", 3, tmp_path / "a.zarr", image_size=32, workers=1, progress=False)
     generate("pick_cube", 3, tmp_path / "b.zarr", image_size=32, seed=50, workers=1, progress=False)
     generate("pull_drawer", 2, tmp_path / "c.zarr", image_size=32, workers=1, progress=False)
     policy = {"image_size": 32, "encoder_dim": 16, "state_embed_dim": 16, "down_dims": [16, 32, 64],

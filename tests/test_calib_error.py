@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from store_cache import generate as cached_generate
 
 from anyview import geometry as geo
 from anyview.cli import main
 from anyview.data.dataset import FreeViewDataset
-from anyview.data.generate import generate
 from anyview.errors import BadConfigError
 from anyview.evaluation import EvalConfig, evaluate
 from anyview.evaluation.agents import ChunkAgent
@@ -72,7 +72,7 @@ def test_eval_error_is_per_episode_seeded_and_exact_in_size():
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     path = tmp_path_factory.mktemp("ce") / "s.zarr"
-    generate("lift_cube", 2, path, image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 2, path, image_size=32, workers=1, progress=False)
     return path
 
 

@@ -8,7 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from cli_inprocess import anyview
 from policy_helpers import fit_one_batch, tiny_normalizer
+from store_cache import generate as cached_generate
 
 from anyview import geometry as geo
 from anyview.errors import BadConfigError
@@ -105,15 +107,12 @@ def test_noise_curriculum_ramps_and_keeps_clean_samples():
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_train_estimator_and_evaluate_with_its_estimate(tmp_path):
     import json
-    import subprocess
-    import sys
 
-    from anyview.data.generate import generate
     from anyview.evaluation.calib_est import held_out_errors
     from anyview.train import TrainConfig, train
 
     store = tmp_path / "s.zarr"
-    generate("lift_cube", 2, store, image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 2, store, image_size=32, workers=1, progress=False)
     tiny = {
         "batch_size": 8,
         "epochs": 1,
@@ -137,10 +136,8 @@ def test_train_estimator_and_evaluate_with_its_estimate(tmp_path):
     assert len(err["episodes"]) == 1 and err["per_episode"][0]["frames"] > 5
     assert np.isfinite(err["summary"]["episode_mean_centre_mm_median"])
 
-    base = [sys.executable, "-m", "anyview", "eval", "--checkpoint", str(tmp_path / "pol"), "--task", "lift_cube",
-            "--episodes", "1", "--workers", "1"]  # fmt: skip
-    r = subprocess.run([*base, "--calib", "estimated", "--estimator", str(tmp_path / "est"), "--out", str(tmp_path / "ev")],
-                       capture_output=True, text=True, check=False)  # fmt: skip
+    base = ["eval", "--checkpoint", str(tmp_path / "pol"), "--task", "lift_cube", "--episodes", "1", "--workers", "1"]
+    r = anyview(*base, "--calib", "estimated", "--estimator", tmp_path / "est", "--out", tmp_path / "ev")
     assert r.returncode == 0, r.stderr
     info = json.loads((tmp_path / "ev" / "eval_info.json").read_text())
     assert info["calib_source"] == "estimated"
@@ -149,14 +146,9 @@ def test_train_estimator_and_evaluate_with_its_estimate(tmp_path):
     for extra, msg in ((["--calib", "estimated"], "needs --estimator"),
                        (["--calib", "estimated", "--estimator", str(tmp_path / "pol")], "not a calib_est run"),
                        (["--calib", "estimated", "--estimator", str(tmp_path / "est"), "--calib-noise", "0.1"], "exclude each other")):  # fmt: skip
-        r = subprocess.run([*base, *extra, "--out", str(tmp_path / "bad")], capture_output=True, text=True, check=False)
+        r = anyview(*base, *extra, "--out", tmp_path / "bad")
         assert r.returncode == 2 and msg in r.stderr and r.stderr.count("\n") == 1, r.stderr
-    r = subprocess.run(
-        [*base[:5], str(tmp_path / "est"), *base[6:], "--out", str(tmp_path / "bad")],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
+    r = anyview(*base[:2], tmp_path / "est", *base[3:], "--out", tmp_path / "bad")
     assert r.returncode == 2 and "is a calibration estimator" in r.stderr
 
 

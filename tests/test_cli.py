@@ -1,9 +1,12 @@
-"""The command line as a user runs it: listings, pictures, and one-line errors."""
+"""The command line as a user runs it: listings, pictures, and one-line errors. The listing,
+the help and one refusal go through ``python -m anyview`` itself; the rest run the same
+``main`` in this process (tests/cli_inprocess.py)."""
 
 import subprocess
 import sys
 
 import cv2
+from cli_inprocess import anyview
 
 ANYVIEW = [sys.executable, "-m", "anyview"]
 
@@ -28,14 +31,14 @@ def test_unknown_task_is_one_clear_line():
 
 def test_unknown_view_space_lists_the_valid_ones(tmp_path):
     out = tmp_path / "g.png"
-    r = run("gallery", "--task", "lift_cube", "--view-space", "y9", "--out", str(out))
+    r = anyview("gallery", "--task", "lift_cube", "--view-space", "y9", "--out", str(out))
     assert r.returncode == 2 and "valid view spaces: default, fixed, paper" in r.stderr
     assert not out.exists()
 
 
 def test_gallery_writes_a_grid(tmp_path):
     out = tmp_path / "g.png"
-    r = run("gallery", "--task", "lift_cube", "--out", str(out), "--n", "3", "--cols", "2", "--image-size", "48", "--scale", "1")
+    r = anyview("gallery", "--task", "lift_cube", "--out", str(out), "--n", "3", "--cols", "2", "--image-size", "48", "--scale", "1")
     assert r.returncode == 0, r.stderr
     img = cv2.imread(str(out))
     assert img.shape == (2 * 50, 2 * 50, 3)  # 2x2 tiles of 48 px with a 1 px border each
@@ -53,7 +56,7 @@ def test_gallery_of_all_tasks_has_a_row_per_task(tmp_path):
     from anyview.sim.tasks import task_names
 
     out = tmp_path / "all.png"
-    r = run("gallery", "--task", "all", "--out", str(out), "--cols", "1", "--image-size", "32", "--scale", "1")
+    r = anyview("gallery", "--task", "all", "--out", str(out), "--cols", "1", "--image-size", "32", "--scale", "1")
     assert r.returncode == 0, r.stderr
     rows = len([t for t in task_names() if t != "lift_cube"])
     assert cv2.imread(str(out)).shape == (rows * 34, 34, 3)

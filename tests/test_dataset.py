@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 import zarr
+from cli_inprocess import anyview
 
 from anyview import geometry as geo
 from anyview.data.generate import generate
@@ -162,7 +163,7 @@ def test_not_a_store(tmp_path):
 
 
 def test_cli_generate_info_view(tmp_path, store):
-    run = lambda *a: subprocess.run([sys.executable, "-m", "anyview", *a], capture_output=True, text=True, timeout=300)
+    run = anyview
     r = run("info", str(store))
     assert r.returncode == 0 and "3 episodes" in r.stdout and "data/rgb" in r.stdout
     for name in ("ep.gif", "ep.mp4", "grid.png"):

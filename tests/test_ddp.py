@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from store_cache import generate as cached_generate
 
 import anyview  # noqa: F401  (headless GL before mujoco, in the worker too)
 
@@ -87,10 +88,8 @@ def test_rank_slices_make_up_the_global_batch():
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
-    from anyview.data.generate import generate
-
     path = tmp_path_factory.mktemp("ddp") / "t.zarr"
-    generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
     return path
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from store_cache import generate as cached_generate
 
 from anyview.data.dataset import FreeViewDataset
 from anyview.data.demo_targets import demo_targets, gripper_events, parse_spec, target_dim
-from anyview.data.generate import generate
 from anyview.data.importer import export_folder, import_folder
 from anyview.data.store import has_object_state, open_store
 from anyview.errors import BadConfigError
@@ -70,7 +70,7 @@ def stores(tmp_path_factory):
     (the real-robot path: the folder has no object poses)."""
     root = tmp_path_factory.mktemp("labels")
     sim = root / "sim.zarr"
-    generate("pick_cube", 3, sim, image_size=32, workers=1, progress=False)
+    cached_generate("pick_cube", 3, sim, image_size=32, workers=1, progress=False)
     imported = root / "imported.zarr"
     import_folder(export_folder(sim, root / "rec"), imported, progress=False)
     return sim, imported

@@ -2,15 +2,14 @@
 worker-count invariance, the seed/task refusals, the protocols and the pictures."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
+from cli_inprocess import anyview
+from store_cache import generate as cached_generate
 
 from anyview import geometry as geo
-from anyview.data.generate import generate
 from anyview.errors import AnyviewError
 from anyview.evaluation import EvalConfig, evaluate
 from anyview.evaluation.agents import ChunkAgent
@@ -26,7 +25,7 @@ def trained(tmp_path_factory):
     that worker invariance is a real test of the sampling-noise bookkeeping)."""
     root = tmp_path_factory.mktemp("ev")
     store = root / "s.zarr"
-    generate("lift_cube", 2, store, image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 2, store, image_size=32, workers=1, progress=False)
     cfg = TrainConfig.from_dict({
         "batch_size": 8, "epochs": 1, "warmup_steps": 1, "log_every": 2, "max_steps": 3, "val_fraction": 0.0,
         "policy": {"image_size": 32, "encoder_dim": 16, "state_embed_dim": 16, "down_dims": [16, 32, 64],
@@ -59,7 +58,8 @@ def test_expert_through_the_loop_succeeds(tmp_path):
 
 
 def test_random_policy_scores_about_zero(tmp_path):
-    info = evaluate(EvalConfig("random", "pick_cube", episodes=4, workers=2), tmp_path, progress=False)
+    # one worker: the worker-count invariance is test_one_and_two_workers_identical's
+    info = evaluate(EvalConfig("random", "pick_cube", episodes=4, workers=1), tmp_path, progress=False)
     assert info["aggregated"]["n_success"] <= 1
     # without success the episode runs to the step limit (or a failure)
     assert all(r["steps"] == 70 or r["failure"] for r in info["per_episode"] if not r["success"])
@@ -118,12 +118,10 @@ def test_sampler_override_changes_sampling_not_weights(trained):
 
 
 def test_cli_errors_are_one_line(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "anyview", "eval", "--checkpoint", str(tmp_path / "missing.pt"),
-                        "--task", "pick_cube", "--out", str(tmp_path / "o")], capture_output=True, text=True)  # fmt: skip
+    r = anyview("eval", "--checkpoint", tmp_path / "missing.pt", "--task", "pick_cube", "--out", tmp_path / "o")
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "no checkpoint" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "anyview", "eval", "--checkpoint", "expert", "--task", "nope",
-                        "--out", str(tmp_path / "o")], capture_output=True, text=True)  # fmt: skip
+    r = anyview("eval", "--checkpoint", "expert", "--task", "nope", "--out", tmp_path / "o")
     assert r.returncode == 2 and "valid tasks" in r.stderr
 
 

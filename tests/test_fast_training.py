@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 import torch
+from store_cache import generate as cached_generate
 
 from anyview.data.dataset import FreeViewDataset
-from anyview.data.generate import generate
 from anyview.errors import BadConfigError
 from anyview.train import TrainConfig, _batches, autocast, load_checkpoint, prefetch, train
 
@@ -22,7 +22,7 @@ FAST = {"precision": "bf16", "fused_adamw": True, "prefetch": True}
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     path = tmp_path_factory.mktemp("fast") / "t.zarr"
-    generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
     return path
 
 
@@ -171,6 +171,20 @@ def test_bad_fast_settings_are_refused_before_training(store, tmp_path, key, val
     with pytest.raises(BadConfigError, match=match):
         train("dp", store, tmp_path / "run", tiny(**{key: value}), progress=False)
     assert not (tmp_path / "run/checkpoints").exists()
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_precision_is_bf16_only_where_it_is_native_and_the_run_records_which(store, tmp_path, monkeypatch, native):
+    import anyview.train.loop as L
+
+    monkeypatch.setattr(L, "native_bf16", lambda device: native)
+    want = "bf16" if native else "fp32"
+    assert L.resolve_precision("auto", torch.device("cpu")) == want
+    assert L.resolve_precision("fp32", torch.device("cpu")) == "fp32"  # an explicit choice stands
+    train("dp", store, tmp_path / "run", tiny(precision="auto", max_steps=1), progress=False)
+    import yaml
+
+    assert yaml.safe_load((tmp_path / "run/config.yaml").read_text())["precision"] == want
 
 
 def test_cpu_fast_preset_is_the_cpu_preset_with_its_own_keys(tmp_path, monkeypatch):

@@ -10,9 +10,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from store_cache import generate as cached_generate
 
 from anyview import geometry as geo
-from anyview.data.generate import generate
 from anyview.data.importer import FolderImportError, Resize, export_folder, import_folder
 from anyview.data.store import open_store
 
@@ -24,7 +24,7 @@ ARRAYS = ["data/rgb", "data/depth", "data/state", "data/action", "meta/episode_e
 @pytest.fixture(scope="module")
 def sim_store(tmp_path_factory):
     path = tmp_path_factory.mktemp("sim") / "s.zarr"
-    generate("lift_cube", 2, path, image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 2, path, image_size=32, workers=1, progress=False)
     return path
 
 

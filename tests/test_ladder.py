@@ -1,13 +1,13 @@
 """The diagnostic ladder's pieces: the one-camera ``fixed`` view space, one-line errors for
 mistyped overrides, and the offline probes that screen a recipe without rollouts."""
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
 import yaml
+from cli_inprocess import anyview
+from store_cache import generate as cached_generate
 
 from anyview.errors import BadConfigError
 from anyview.sim.tasks import make_task, task_names
@@ -60,11 +60,7 @@ def test_float_overrides_without_a_dot_are_floats():
 
 
 def test_cli_mistyped_override_is_one_line(tmp_path):
-    r = subprocess.run(
-        [sys.executable, "-m", "anyview", "train", "--policy", "dp", "--dataset", str(tmp_path / "none.zarr"),
-         "--out", str(tmp_path / "run"), "lr=abc"],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    r = anyview("train", "--policy", "dp", "--dataset", tmp_path / "none.zarr", "--out", tmp_path / "run", "lr=abc")
     assert r.returncode != 0
     err = r.stderr.strip().splitlines()
     assert len(err) == 1 and "lr expects float" in err[0], r.stderr
@@ -184,10 +180,8 @@ def test_swap_probe_sees_a_policy_that_reads_its_images():
 
 @pytest.fixture(scope="module")
 def small_store(tmp_path_factory):
-    from anyview.data.generate import generate
-
     path = tmp_path_factory.mktemp("aux") / "s.zarr"
-    generate("pick_cube", 3, path, image_size=32, workers=1, progress=False)
+    cached_generate("pick_cube", 3, path, image_size=32, workers=1, progress=False)
     return path
 
 

@@ -16,6 +16,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
+from store_cache import generate as cached_generate
 
 from anyview.data import lerobot_format as lf
 from anyview.data.generate import generate
@@ -44,7 +45,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     path = tmp_path_factory.mktemp("lr") / "s.zarr"
-    generate("pick_cube", 3, path, image_size=32, workers=1, progress=False)
+    cached_generate("pick_cube", 3, path, image_size=32, workers=1, progress=False)
     return path
 
 

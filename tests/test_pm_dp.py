@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from policy_helpers import TINY_DIFFUSION, TINY_HORIZON, TINY_N_OBS, TINY_SIZE, fit_one_batch, predict, tiny_normalizer
+from store_cache import generate as cached_generate
 
 from anyview import geometry as geo
 from anyview.data.background import remove_background
@@ -342,12 +343,11 @@ def test_save_and_load_give_identical_actions(tmp_path):
 
 
 def test_train_two_steps_and_evaluate_one_episode(tmp_path):
-    from anyview.data.generate import generate
     from anyview.evaluation import EvalConfig, evaluate
     from anyview.train import TrainConfig, load_checkpoint, load_policy, train
 
     store = tmp_path / "s.zarr"
-    generate("pick_cube", 3, store, image_size=32, workers=1, progress=False)
+    cached_generate("pick_cube", 3, store, image_size=32, workers=1, progress=False)
     cfg = TrainConfig.from_dict({
         "batch_size": 8, "epochs": 1, "warmup_steps": 1, "log_every": 1, "max_steps": 2, "val_fraction": 0.0,
         "policy": {"image_size": 32, "encoder_dim": 16, "state_embed_dim": 16, "down_dims": [16, 32, 64],

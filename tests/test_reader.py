@@ -3,16 +3,16 @@
 import numpy as np
 import pytest
 import torch
+from store_cache import generate as cached_generate
 
 from anyview.data.dataset import FreeViewDataset, Normalizer, split_episodes
-from anyview.data.generate import generate
 from anyview.errors import BadConfigError
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     path = tmp_path_factory.mktemp("rd") / "r.zarr"
-    generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
     return path
 
 

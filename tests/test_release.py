@@ -2,13 +2,12 @@
 alone (rounded to float16 by default), its provenance, and clear refusals of bad input."""
 
 import json
-import subprocess
-import sys
 
 import pytest
 import torch
+from cli_inprocess import anyview
+from store_cache import generate as cached_generate
 
-from anyview.data.generate import generate
 from anyview.errors import AnyviewError
 from anyview.release import make_release
 from anyview.train import TrainConfig, load_checkpoint, load_policy, train
@@ -19,7 +18,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("rel")
-    generate("lift_cube", 2, root / "t.zarr", image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 2, root / "t.zarr", image_size=32, workers=1, progress=False)
     cfg = TrainConfig.from_dict({
         "batch_size": 8, "epochs": 1, "warmup_steps": 1, "log_every": 1, "max_steps": 3, "val_fraction": 0.0,
         "policy": {"image_size": 32, "encoder_dim": 16, "state_embed_dim": 16, "down_dims": [16, 32, 64],
@@ -58,6 +57,5 @@ def test_release_refuses_bad_input_with_one_line(run, tmp_path):
     with pytest.raises(AnyviewError, match="unknown dtype 'int8'"):
         make_release(run, tmp_path / "out2", dtype="int8")
     assert not (tmp_path / "out").exists() and not (tmp_path / "out2").exists()
-    r = subprocess.run([sys.executable, "-m", "anyview", "release", "--checkpoint", str(tmp_path / "none"), "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True, check=False)  # fmt: skip
+    r = anyview("release", "--checkpoint", tmp_path / "none", "--out", tmp_path / "o")
     assert r.returncode != 0 and r.stderr.count("\n") == 1 and "no checkpoint at" in r.stderr

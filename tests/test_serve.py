@@ -16,7 +16,8 @@ import msgpack
 import numpy as np
 import pytest
 import torch
-from serve_helpers import CALIB, INTRINSICS, SIZE, client_session, frames, running_server, save_tiny_checkpoint
+from cli_inprocess import anyview
+from serve_helpers import CALIB, INTRINSICS, SIZE, frames, running_server, save_tiny_checkpoint
 
 from anyview import geometry as geo
 from anyview.client import PolicyClient, ServerError, ServerUnavailable
@@ -148,8 +149,7 @@ def test_eval_server_refusals(served, tmp_path):
         evaluate(EvalConfig(None, "lift_cube", **{**kw, "seed": 0}), tmp_path / "c", progress=False)
     with pytest.raises(ServerUnavailable, match="cannot reach ws://127.0.0.1:9"):
         evaluate(EvalConfig(None, "lift_cube", **{**kw, "server": "ws://127.0.0.1:9"}), tmp_path / "d", progress=False)
-    r = subprocess.run([sys.executable, "-m", "anyview", "eval", "--task", "lift_cube", "--out", str(tmp_path / "e")],
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = anyview("eval", "--task", "lift_cube", "--out", tmp_path / "e")
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "--checkpoint" in r.stderr and "--server" in r.stderr
     assert not any((tmp_path / x).exists() for x in "abcde")
 
@@ -350,16 +350,14 @@ def test_off_loopback_a_token_is_made_unless_no_auth(served, tmp_path, monkeypat
         with PolicyClient(url.replace("0.0.0.0", "127.0.0.1"), retries=0) as c:
             assert c.hello["type"] == "hello"
     assert len(list((tmp_path / "home").glob("serve-*.token"))) == 1  # --no-auth wrote none
-    r = subprocess.run([sys.executable, "-m", "anyview", "serve", "--checkpoint", str(served["ck"]), "--no-auth",
-                        "--token-file", served["token"]], capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = anyview("serve", "--checkpoint", served["ck"], "--no-auth", "--token-file", served["token"])
     assert r.returncode == 2 and "contradict" in r.stderr
 
 
 def test_cli_refusals_are_one_line(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "anyview", "serve", "--checkpoint", str(tmp_path / "missing.pt")],
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = anyview("serve", "--checkpoint", tmp_path / "missing.pt")
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "no checkpoint" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "anyview", "serve", "--help"], capture_output=True, text=True, timeout=60)
+    r = anyview("serve", "--help")
     for flag in ("--checkpoint", "--host", "--port", "--token-file", "--estimator", "--device", "--threads",
                  "--n-action-steps", "--max-message-bytes", "--max-sessions", "--no-ema", "--quiet", "--no-auth"):  # fmt: skip
         assert flag in r.stdout

@@ -13,6 +13,7 @@ import pytest
 import torch
 import zarr
 from policy_helpers import fit_one_batch, predict, tiny_normalizer
+from store_cache import generate as cached_generate
 
 from anyview.data.dataset import FreeViewDataset, Normalizer
 from anyview.data.generate import canonical_camera, generate, render_canonical
@@ -50,7 +51,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 def stores(tmp_path_factory) -> tuple:
     d = tmp_path_factory.mktemp("stn")
     plain, canon = d / "plain.zarr", d / "canon.zarr"
-    generate("lift_cube", 2, plain, image_size=SIZE, workers=1, progress=False)
+    cached_generate("lift_cube", 2, plain, image_size=SIZE, workers=1, progress=False)
     generate("lift_cube", 2, canon, image_size=SIZE, workers=1, progress=False, canonical_view=True)
     return plain, canon
 

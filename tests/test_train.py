@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from store_cache import generate as cached_generate
 
-from anyview.data.generate import generate
 from anyview.train import TrainConfig, TrainingError, load_checkpoint, load_policy, train
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -17,7 +17,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     path = tmp_path_factory.mktemp("tr") / "t.zarr"
-    generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 3, path, image_size=32, workers=1, progress=False)
     return path
 
 

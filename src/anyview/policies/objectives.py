@@ -11,7 +11,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
-from diffusers import DDIMScheduler, DDPMScheduler
 from torch import Tensor
 from torch.nn import functional as F
 
@@ -38,6 +37,10 @@ class DiffusionObjective:
     def __init__(self, num_train_timesteps: int, num_inference_steps: int, sampler: str = "ddim") -> None:
         if sampler not in SAMPLERS:
             raise UnknownNameError("sampler", sampler, SAMPLERS)
+        # Imported here, not at the top: diffusers pulls in torch._dynamo (~1.5 s), which every
+        # process that only lists, checks or refuses (the CLI's errors, `anyview tasks`) need not pay.
+        from diffusers import DDIMScheduler, DDPMScheduler
+
         common = {
             "num_train_timesteps": num_train_timesteps,
             "beta_schedule": "squaredcos_cap_v2",

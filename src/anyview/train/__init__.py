@@ -40,7 +40,15 @@ from anyview.policies.base import PolicyConfig
 # for the callers that knew it as anyview.train's.
 from anyview.policies.loading import export_checkpoint, load_checkpoint, load_policy, save_checkpoint  # noqa: F401
 from anyview.train.config import TrainConfig, apply_overrides, load_preset  # noqa: F401
-from anyview.train.loop import _batches, autocast, local_batch_size, prefetch, train_stage, write_curves  # noqa: F401
+from anyview.train.loop import (  # noqa: F401
+    _batches,
+    autocast,
+    local_batch_size,
+    prefetch,
+    resolve_precision,
+    train_stage,
+    write_curves,
+)
 from anyview.train.store_config import (
     _aux_for,
     _data_meta,
@@ -88,6 +96,11 @@ def _train(policy_name: str, dataset: str | Path, out: str | Path, cfg: TrainCon
     if cfg.policy.encoder == "none" and policy_name not in PRIVILEGED_POLICIES:
         raise BadConfigError(f"policy.encoder=none (a state-only policy) is for {allowed}, not {policy_name}")
     cfg = _aux_for(cfg, policy_name, dataset)
+    # config.yaml records the arithmetic the run used (bf16 or fp32), not "auto".
+    resolved = resolve_precision(cfg.precision, D.device())
+    if resolved != cfg.precision and D.is_main():
+        print(f"note: precision=auto is {resolved} on this {D.device().type}", flush=True)
+    cfg = replace(cfg, precision=resolved)
     world, main = D.world_size(), D.is_main()
     local_batch_size(cfg.batch_size, world)
     # The ranks share the machine's cores: N processes of ``threads`` threads each would

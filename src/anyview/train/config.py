@@ -37,6 +37,8 @@ class TrainConfig:
     last_every: int | None = None
     # "bf16": the loss and its backward under CPU/GPU autocast to bfloat16 (weights, optimiser
     # and EMA stay float32; the convolutions and matmuls run in bf16). "fp32": plain float32.
+    # "auto": bf16 where the device computes it natively (AVX-512 BF16 / AMX CPUs, recent GPUs),
+    # else fp32 -- an AVX2 CPU emulates bf16 and runs it many times slower (loop.native_bf16).
     precision: str = "fp32"
     # AdamW as one fused kernel over all parameters (torch's fused=True) instead of a loop over
     # tensors: faster, the same update up to float rounding.

@@ -25,7 +25,6 @@ from __future__ import annotations
 import hashlib
 
 import torch
-from diffusers import DDIMScheduler, DDPMScheduler
 from torch import Tensor, nn
 from torch.nn import functional as F
 
@@ -134,6 +133,8 @@ class SampleDiffusionObjective(DiffusionObjective):
 
     def __init__(self, num_train_timesteps: int, num_inference_steps: int, sampler: str = "ddim") -> None:
         super().__init__(num_train_timesteps, num_inference_steps, sampler)
+        from diffusers import DDIMScheduler, DDPMScheduler  # lazily, as in the parent
+
         # Same schedules as the parent's, only the prediction type differs.
         self.train_scheduler = DDPMScheduler.from_config(self.train_scheduler.config, prediction_type="sample")
         cls = DDIMScheduler if sampler == "ddim" else DDPMScheduler
