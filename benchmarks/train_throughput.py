@@ -168,6 +168,10 @@ def main(argv=None) -> None:
             first = v["rounds"][0]
             if first["batch_size"] == base_run["batch_size"] and v is not by_label["baseline"]:
                 w = torch.load(Path(first["run"]) / "checkpoints/last.pt", weights_only=False)["model"]
+                if set(w) != set(ref) or any(w[k].shape != ref[k].shape for k in ref):
+                    # another network (the baseline's preset had another auxiliary head): no bits to compare
+                    v["weights_differ_in"] = sorted(set(w) ^ set(ref)) or ["shapes"]
+                    continue
                 v["max_weight_diff_vs_baseline"] = max(float((w[k].float() - ref[k].float()).abs().max()) for k in ref)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

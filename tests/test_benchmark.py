@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import pytest
+from cli_inprocess import anyview
 
 from anyview.benchmark import run_benchmark
 from anyview.benchmark.jobs import JobFailedError, closure, run_job
@@ -30,6 +33,30 @@ TINY = Scale("tiny", "cpu", 32, 2, 1, (1, 2), train_overrides=TINY_TRAIN, videos
 def tiny(monkeypatch):
     monkeypatch.setitem(SCALES, "tiny", TINY)
     return "tiny"
+
+
+@pytest.fixture()
+def jobs_in_process(monkeypatch):
+    """Each job's ``python -m anyview ...`` through anyview.cli.main in this process, its output
+    into the job's log as before: the same commands, logs, markers and resumes without a fresh
+    interpreter per job. The subprocess itself (exit status, log, a killed attempt) is what
+    test_a_failing_job_stops_with_its_log and test_a_killed_attempt_keeps_its_time run for real."""
+    from anyview.benchmark import jobs as J
+
+    def run(argv, stdout, stderr=None, check=False, env=None):
+        assert argv[:3] == [sys.executable, "-m", "anyview"], argv
+        saved = dict(os.environ)
+        os.environ.update(env or {})
+        try:
+            r = anyview(*argv[3:])
+        finally:
+            os.environ.clear()
+            os.environ.update(saved)
+        stdout.write(r.stdout + r.stderr)
+        stdout.flush()
+        return subprocess.CompletedProcess(argv, r.returncode)
+
+    monkeypatch.setattr(J, "subprocess", types.SimpleNamespace(run=run, STDOUT=subprocess.STDOUT))
 
 
 def test_hashes_ignore_how_jobs_run_and_suites_share_jobs():
@@ -95,7 +122,7 @@ def test_refusals(tiny, tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "valid suites" in r.stderr
 
 
-def test_tiny_table2_end_to_end_reuse_and_resume(tiny, tmp_path):
+def test_tiny_table2_end_to_end_reuse_and_resume(tiny, jobs_in_process, tmp_path):
     root = tmp_path / "bench"
     r = run_benchmark("table2", tiny, root, tasks=["lift_cube"], methods=["dp", "cal_dp"], workers=1, progress=False)
     assert r["todo"] == 5 and [x["kind"] for x in r["ran"]] == ["generate", "train", "eval", "train", "eval"]

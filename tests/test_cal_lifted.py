@@ -206,7 +206,7 @@ def test_stage2_on_another_store_keeps_stage1s_normaliser(tmp_path) -> None:
 
     cached_generate("pick_cube", 3, tmp_path / "a.zarr", image_size=32, workers=1, progress=False)
     generate("pick_cube", 3, tmp_path / "b.zarr", image_size=32, seed=50, workers=1, progress=False)
-    generate("pull_drawer", 2, tmp_path / "c.zarr", image_size=32, workers=1, progress=False)
+    cached_generate("lift_cube", 2, tmp_path / "c.zarr", image_size=32, workers=1, progress=False)  # another task
     policy = {"image_size": 32, "encoder_dim": 16, "state_embed_dim": 16, "down_dims": [16, 32, 64],
               "diffusion_step_embed_dim": 16, "n_groups": 4, "num_inference_steps": 2, "n_obs": 2,
               "n_obs_images": 1, "horizon": 8, "crop": 28}  # fmt: skip
@@ -216,7 +216,7 @@ def test_stage2_on_another_store_keeps_stage1s_normaliser(tmp_path) -> None:
     train("dp", tmp_path / "a.zarr", tmp_path / "dp", cfg, progress=False)
     train("cal_dp", tmp_path / "b.zarr", tmp_path / "cal", cfg, init=tmp_path / "dp", progress=False)
     with pytest.raises(BadConfigError, match="trained on task 'pick_cube'"):
-        train("cal_dp", tmp_path / "c.zarr", tmp_path / "bad", cfg, init=tmp_path / "dp", progress=False)
+        train("cal_dp", tmp_path / "c.zarr", tmp_path / "bad", cfg, init=tmp_path / "dp", progress=False)  # lift_cube
     torch.set_num_threads(old)
     assert not (tmp_path / "bad").exists()
     want = Normalizer.from_json(load_checkpoint(tmp_path / "dp")["normalizer"])

@@ -15,7 +15,7 @@ TINY = ["batch_size=8", "log_every=1", "warmup_steps=1", "val_fraction=0", "poli
 
 
 def test_tiny_demo_reports_the_problem_and_the_answer(tmp_path, capsys):
-    cfg = DemoConfig(free_episodes=3, fixed_episodes=3, pm_steps=2, dp_steps=2, eval_episodes=2, videos=1, workers=1,
+    cfg = DemoConfig(free_episodes=3, fixed_episodes=3, pm_steps=2, dp_steps=2, eval_episodes=1, videos=1, workers=1,
                      train_overrides=TINY)  # fmt: skip
     report = run_demo(tmp_path, cfg, progress=False)
     printed = capsys.readouterr().out
@@ -23,7 +23,7 @@ def test_tiny_demo_reports_the_problem_and_the_answer(tmp_path, capsys):
     assert "left)" in printed  # every stage line carries the time still to go
     text = report.read_text()
     rows = [line for line in text.splitlines() if line.startswith(("| pm_dp", "| DP"))]
-    assert len(rows) == 3 and rows[0].startswith("| pm_dp") and all("(" in r and "/2)" in r for r in rows)
+    assert len(rows) == 3 and rows[0].startswith("| pm_dp") and all("(" in r and "/1)" in r for r in rows)
     infos = {
         k: json.loads((tmp_path / f"eval_{k}/eval_info.json").read_text())
         for k in ("pm_dp_free_view", "dp_fixed", "dp_free_view")

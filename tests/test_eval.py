@@ -46,7 +46,8 @@ def strip_timings(info: dict) -> dict:
 
 
 def test_expert_through_the_loop_succeeds(tmp_path):
-    info = evaluate(EvalConfig("expert", "pick_cube", episodes=20, workers=2), tmp_path, progress=False)
+    # one worker (in this process): test_one_and_two_workers_identical runs the parallel path
+    info = evaluate(EvalConfig("expert", "pick_cube", episodes=20, workers=1), tmp_path, progress=False)
     a = info["aggregated"]
     assert a["n_episodes"] == 20
     assert a["pc_success"] >= 95.0, info["per_episode"]

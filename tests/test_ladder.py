@@ -101,7 +101,7 @@ def test_probes_on_a_task_without_a_grasp_probe_the_first_object(tmp_path):
     from anyview.train import TrainConfig, train
 
     store = tmp_path / "s.zarr"
-    generate("push_stick", 12, store, image_size=32, workers=1, progress=False)
+    generate("push_stick", 10, store, image_size=32, workers=1, progress=False)  # the 5-fold probe needs 10, the run 2 held out
     policy = {"image_size": 32, "encoder_dim": 16, "state_embed_dim": 16, "down_dims": [16, 32, 64],
               "diffusion_step_embed_dim": 16, "n_groups": 4, "num_inference_steps": 2, "n_obs": 2,
               "n_obs_images": 1, "horizon": 8}  # fmt: skip
