@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install demo test test-durations coverage test-all bench clean lerobot-env test-lerobot
+.PHONY: install demo test test-durations coverage test-all test-slow bench clean lerobot-env test-lerobot
 
 # torch goes in first, pinned to the CPU wheel a CPU machine carries (unpinned, pip would
 # fetch a multi-GB CUDA build); a torch already in .venv (e.g. a CUDA build) is kept.
@@ -45,6 +45,11 @@ coverage: $(STAMP)
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q $(XDIST)
+
+# Only the `slow` tests (the long end-to-end runs: a killed generation, torchrun, the tiny demo,
+# the lifted Cal. DP's two stages); CI runs them after `make test`.
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow $(XDIST)
 
 # LeRobot 0.4.4, the newest release for Python 3.11, in a venv of its own: its pins (torch<2.11,
 # torchvision<0.26) clash with ours. Only the `lerobot` tests use it (tests/test_lerobot.py: an

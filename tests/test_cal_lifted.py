@@ -154,6 +154,7 @@ def test_lifted_settings_are_refused_in_one_line() -> None:
         build(replace(LIFTED, extra={**BOX, "pm_clip": "x"}))
 
 
+@pytest.mark.slow  # the lifted Cal. DP's two stages, an episode and the probes, end to end (~15 s): make test-slow, and CI, run it
 def test_train_both_stages_and_evaluate_one_episode(tmp_path) -> None:
     from anyview.data.dataset import FreeViewDataset
     from anyview.data.generate import generate

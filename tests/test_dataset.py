@@ -75,6 +75,7 @@ def test_stored_calibration_matches_stored_images(store):
     assert agree >= 0.85 * total  # (right calibration: 61/66 here; another episode's: 22/66), f"depth at the projected tool point agrees in {agree}/{total} frames"
 
 
+@pytest.mark.slow  # a real generate process killed mid-run, resumed with two workers, against a reference (~20 s): make test-slow, and CI, run it
 def test_kill_9_then_resume_loses_and_duplicates_nothing(tmp_path):
     path = tmp_path / "killed.zarr"
     cmd = [sys.executable, "-m", "anyview", "generate", "--task", "lift_cube", "--episodes", "5", "--out", str(path), "--image-size", "48", "--workers", "1"]

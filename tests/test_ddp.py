@@ -141,6 +141,7 @@ def test_ddp_gradient_equals_single_process_gradient_and_nan_stops_all(tmp_path)
         assert "does not divide over 2 processes" in (tmp_path / f"odd_rank{k}.txt").read_text()
 
 
+@pytest.mark.slow  # two torchrun processes, both stages, cut and resumed (~15 s): make test-slow, and CI, run it
 def test_ddp_cal_dp_resumes_exactly(store, tmp_path):
     r = launch([str(HERE), "resume", str(tmp_path), str(store)], tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -150,6 +151,7 @@ def test_ddp_cal_dp_resumes_exactly(store, tmp_path):
     assert res["rng_ranks"] == 2 and res["ranks_differ"]
 
 
+@pytest.mark.slow  # `torchrun -m anyview train` for real (~12 s): make test-slow, and CI, run it
 def test_torchrun_cli_run(store, tmp_path):
     from anyview.train import load_checkpoint, load_policy
 

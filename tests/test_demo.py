@@ -14,6 +14,7 @@ TINY = ["batch_size=8", "log_every=1", "warmup_steps=1", "val_fraction=0", "poli
         "policy.n_groups=4", "policy.num_inference_steps=2"]  # fmt: skip
 
 
+@pytest.mark.slow  # the whole demo at a tiny size: two stores, two trainings, three evaluations (~25 s): make test-slow, and CI, run it
 def test_tiny_demo_reports_the_problem_and_the_answer(tmp_path, capsys):
     cfg = DemoConfig(free_episodes=3, fixed_episodes=3, pm_steps=2, dp_steps=2, eval_episodes=1, videos=1, workers=1,
                      train_overrides=TINY)  # fmt: skip
