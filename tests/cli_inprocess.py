@@ -24,10 +24,12 @@ import torch
 from anyview.cli import main
 
 
-def anyview(*args) -> subprocess.CompletedProcess:
+def anyview(*args, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """``env``: variables set for this command only, as a subprocess's ``env={**os.environ, ...}``."""
     argv = [str(a) for a in args]
     out, err = io.StringIO(), io.StringIO()
-    threads, env = torch.get_num_threads(), dict(os.environ)
+    threads, saved_env = torch.get_num_threads(), dict(os.environ)
+    os.environ.update(env or {})
     root = logging.getLogger()
     handlers, level = root.handlers[:], root.level
     root.handlers = []
@@ -43,5 +45,5 @@ def anyview(*args) -> subprocess.CompletedProcess:
         root.handlers, root.level = handlers, level
         torch.set_num_threads(threads)
         os.environ.clear()
-        os.environ.update(env)
+        os.environ.update(saved_env)
     return subprocess.CompletedProcess(["anyview", *argv], rc, out.getvalue(), err.getvalue())

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import re
 import subprocess
 import sys
@@ -45,13 +44,7 @@ def jobs_in_process(monkeypatch):
 
     def run(argv, stdout, stderr=None, check=False, env=None):
         assert argv[:3] == [sys.executable, "-m", "anyview"], argv
-        saved = dict(os.environ)
-        os.environ.update(env or {})
-        try:
-            r = anyview(*argv[3:])
-        finally:
-            os.environ.clear()
-            os.environ.update(saved)
+        r = anyview(*argv[3:], env=env)
         stdout.write(r.stdout + r.stderr)
         stdout.flush()
         return subprocess.CompletedProcess(argv, r.returncode)

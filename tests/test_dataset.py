@@ -164,18 +164,17 @@ def test_not_a_store(tmp_path):
 
 
 def test_cli_generate_info_view(tmp_path, store):
-    run = anyview
-    r = run("info", str(store))
+    r = anyview("info", str(store))
     assert r.returncode == 0 and "3 episodes" in r.stdout and "data/rgb" in r.stdout
     for name in ("ep.gif", "ep.mp4", "grid.png"):
-        r = run("view", str(store), "--episode", "1", "--out", str(tmp_path / name))
+        r = anyview("view", str(store), "--episode", "1", "--out", str(tmp_path / name))
         assert r.returncode == 0, r.stderr
         assert (tmp_path / name).stat().st_size > 1000
-    r = run("view", str(store), "--episode", "7", "--out", str(tmp_path / "x.gif"))
+    r = anyview("view", str(store), "--episode", "7", "--out", str(tmp_path / "x.gif"))
     assert r.returncode == 2 and "out of range" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    r = run("generate", "--task", "nope", "--episodes", "1", "--out", str(tmp_path / "n.zarr"))
+    r = anyview("generate", "--task", "nope", "--episodes", "1", "--out", str(tmp_path / "n.zarr"))
     assert r.returncode == 2 and "unknown task" in r.stderr and not (tmp_path / "n.zarr").exists()
-    r = run("info", str(tmp_path / "absent.zarr"))
+    r = anyview("info", str(tmp_path / "absent.zarr"))
     assert r.returncode == 2 and "no such dataset" in r.stderr
 
 

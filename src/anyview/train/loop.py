@@ -146,7 +146,7 @@ PRECISIONS = ("fp32", "bf16", "auto")
 def native_bf16(device: torch.device) -> bool:
     """Whether ``device`` computes bfloat16 in hardware. A CPU without AVX-512 BF16 / AMX (an
     AVX2 EPYC, most laptops) emulates it: pm_dp's cpu_fast step measured 3.5 s in bf16 there
-    against 0.2 s in fp32 on the same AVX2 host, so bf16 is a speed lever only where it is native."""
+    against ~0.25 s in fp32 on the same AVX2 host, so bf16 is a speed lever only where it is native."""
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
     try:
@@ -156,9 +156,9 @@ def native_bf16(device: torch.device) -> bool:
 
 
 def resolve_precision(precision: str, device: torch.device) -> str:
-    """``auto`` is bf16 where the device has it natively, else fp32 (the run's config.yaml
-    records which, so a resume elsewhere repeats the same arithmetic). An explicit ``bf16`` on
-    a device that emulates it is kept, with a warning: it is exact but very slow."""
+    """``auto`` is bf16 where the device has it natively, else fp32 (train() records the result
+    in the run's config.yaml). An explicit ``bf16`` on a device that emulates it is kept, with a
+    printed note: it is exact but very slow."""
     if precision not in PRECISIONS:
         raise BadConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if precision == "auto":
@@ -244,8 +244,7 @@ def train_stage(
     dev = D.device()
     policy.to(dev)
     params = [p for p in (params if params is not None else policy.parameters()) if p.requires_grad]
-    if cfg.precision not in PRECISIONS or cfg.precision == "auto":
-        # train() resolves auto before the run folder records the config
+    if cfg.precision not in ("fp32", "bf16"):  # train() resolves auto before the run folder records the config
         raise BadConfigError(f"precision must be fp32 or bf16 here (auto is resolved by train()), got {cfg.precision!r}")
     if cfg.last_every is not None and cfg.last_every < 1:
         raise BadConfigError(f"last_every must be >= 1 (or null: every log step), got {cfg.last_every}")
