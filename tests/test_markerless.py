@@ -166,11 +166,57 @@ def test_eval_calib_self_tells_the_policy_the_markerless_estimate(tmp_path):
     assert row["success"]  # the expert ignores the calibration: the loop itself still works
 
 
+def test_the_calibration_routine_pins_the_camera_and_leaves_the_episode_as_it_was(sim):
+    from anyview.sim.calibration_routine import routine_frames
+
+    env, ep, robot = sim
+    obs, _ = env.reset(SEED)
+    data = env.scene.data
+    before = [data.qpos.copy(), data.qvel.copy(), data.act.copy(), data.qacc_warmstart.copy(), data.time]
+    shown = routine_frames(env, 5)
+    after = [data.qpos, data.qvel, data.act, data.qacc_warmstart, data.time]
+    for a, b in zip(before, after):
+        np.testing.assert_array_equal(a, b)  # the episode's own state was never written
+    assert len(shown) == 5
+    tools = np.array([f.tool for f in shown])
+    assert np.all(np.linalg.norm(tools[:, None] - tools[None], axis=-1)[np.triu_indices(5, 1)] > 0.05)
+    for f in shown:  # the arm moved, the fingers did not; each frame sees something else
+        assert f.depth.shape == (64, 64) and not np.array_equal(f.depth, obs["depth"])
+        assert np.abs(f.joints[:7] - obs["joints"][:7]).max() > 0.1
+        np.testing.assert_allclose(f.joints[7:], obs["joints"][7:], atol=1e-6)
+    r = fit([Frame(f.depth, f.joints, i) for i, f in enumerate(shown)], obs["intrinsics"], robot)
+    mm, deg = errors(r.extrinsics, obs["extrinsics"].astype(np.float64))
+    assert mm <= 5.0 and deg <= 0.5, (mm, deg)
+    # The episode after the routine is the episode without it, bit for bit.
+    step = np.asarray(ep["action"][0], np.float64)
+    with_routine = env.step(step)[0]
+    env.reset(SEED)
+    without = env.step(step)[0]
+    for k in ("state", "joints", "depth", "rgb"):
+        np.testing.assert_array_equal(with_routine[k], without[k])
+
+
+def test_eval_calib_self_from_a_routine_tells_the_policy_that_fit(tmp_path):
+    from anyview.evaluation import EvalConfig, evaluate
+
+    cfg = EvalConfig(checkpoint="expert", task=TASK, episodes=1, workers=1, calib="self", self_routine=5)
+    info = evaluate(cfg, tmp_path / "ev", progress=False)
+    assert info["calib_source"] == "self" and info["self_routine"] == 5
+    row = info["per_episode"][0]
+    assert row["calib_self"]["from_routine"] and row["calib_self"]["routine_poses"] == 5
+    first = row["calib_estimate_error"]["first"]
+    assert first["routine"] and first["frames"] == 0 and first["centre_mm"] < 10 and first["rot_deg"] < 0.5, first
+    assert row["calib_estimate_error"]["last"] == first  # the episode's own frames were not refitted
+    assert row["success"]
+
+
 def test_eval_calib_self_refuses_what_would_replace_the_estimate(tmp_path):
     from anyview.errors import BadConfigError
     from anyview.evaluation import EvalConfig, evaluate
 
-    for kw in ({"calib_noise": 0.05}, {"self_frames": 0}):
-        with pytest.raises(BadConfigError, match="--calib self|--self-frames"):
+    for kw in ({"calib_noise": 0.05}, {"self_frames": 0}, {"self_routine": 6}):
+        with pytest.raises(BadConfigError, match="--calib self|--self-frames|--self-routine"):
             evaluate(EvalConfig(checkpoint="expert", task=TASK, episodes=1, workers=1, calib="self", **kw), tmp_path / "ev")
+    with pytest.raises(BadConfigError, match="--self-routine belongs to --calib self"):
+        evaluate(EvalConfig(checkpoint="expert", task=TASK, episodes=1, workers=1, self_routine=3), tmp_path / "ev")
     assert not (tmp_path / "ev").exists()

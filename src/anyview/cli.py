@@ -166,7 +166,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         use_ema=not args.no_ema, sampler=args.sampler, inference_steps=args.inference_steps,
         estimator=args.estimator if args.server else _estimator(args),
         server=args.server, token_file=args.token_file, calib=args.calib, in_sample=args.in_sample,
-        self_frames=args.self_frames, self_every=args.self_every,
+        self_frames=args.self_frames, self_every=args.self_every, self_routine=args.self_routine,
     )  # fmt: skip
     info = evaluate(cfg, args.out)
     a = info["aggregated"]
@@ -383,6 +383,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--self-every", type=int, default=1, help="--calib self: take one of those frames every this many "
                    "control steps from the first, so the arm has moved between them (default: %(default)s, the first "
                    "frames); with --calib-error the policy acts on that rough calibration meanwhile")  # fmt: skip
+    s.add_argument("--self-routine", type=int, default=0, metavar="POSES", help="--calib self: before each episode the "
+                   "arm shows itself to the camera at this many poses over the workspace (0-5; a calibration routine, "
+                   "rendered on a copy of the state so the episode is unchanged) and the fit uses those frames; the "
+                   "episode's own frames only if that fit fails (default: %(default)s, no routine)")  # fmt: skip
     _add(s, "--estimator")
     s.add_argument("--in-sample", action="store_true", help="diagnostic: evaluate on the training store's own scenes, its validation episodes among them "
                    "(every seed must be one of its seeds, e.g. --seed 0); the generalisation gap against unseen seeds. "

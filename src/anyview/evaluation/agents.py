@@ -75,7 +75,7 @@ class ChunkAgent:
 
     def __init__(self, policy, n_obs: int, n_action_steps: int, calib_noise: float = 0.0, device: str = "cpu",
                  estimator=None, self_calib_frames: int = 0, calib_error: tuple[float, float] | None = None,
-                 self_calib_every: int = 1):  # fmt: skip
+                 self_calib_every: int = 1, self_calib_routine: int = 0):  # fmt: skip
         """``estimator``: a trained calibration estimator (issue 10); the policy is then told the
         running mean of its per-frame estimates over the episode instead of the true calibration.
         ``self_calib_frames`` K > 0: markerless self-calibration (issue 34, ``--calib self``); the
@@ -86,7 +86,11 @@ class ChunkAgent:
         ``self_calib_frames``, that rough calibration is what the markerless fit starts from and
         what the policy is told until a fit succeeds. ``self_calib_every`` N: the fit takes one
         frame every N control steps from the first (1: the first K frames), so that the frames see
-        the arm in other poses; without a given calibration the robot holds until a first fit."""
+        the arm in other poses; without a given calibration the robot holds until a first fit.
+        ``self_calib_routine`` R > 0: before each episode the arm shows itself to the camera at R
+        poses over the workspace (:mod:`anyview.sim.calibration_routine`, rendered on a copy of
+        the state, so the episode is unchanged) and the fit uses those frames instead; the
+        episode's own frames are fitted as above only when the routine's fit fails."""
         if n_action_steps < 1:
             raise ValueError(f"n_action_steps must be >= 1, got {n_action_steps}")
         self.policy = policy
@@ -103,6 +107,7 @@ class ChunkAgent:
         self.state_dim = getattr(policy.config, "state_dim", None) if self.privileged else None
         self.self_calib_frames = int(self_calib_frames)
         self.self_calib_every = int(self_calib_every)  # control steps between the fit's frames
+        self.self_calib_routine = int(self_calib_routine)  # poses of the calibration routine (0: none)
         self._robot_mesh = None  # built from the first episode's env, then reused
 
     def reset(self, seed: int, env=None) -> None:
@@ -129,6 +134,9 @@ class ChunkAgent:
             self.steps = 0  # control steps of the episode so far
             self.self_fit = None  # the last FitResult
             self.self_failures: list[str] = []
+            self.routine_fitted, self.routine_poses = False, 0
+            if self.self_calib_routine:
+                self._fit_routine(env)
         if hasattr(self.policy, "reset"):
             self.policy.reset(env)
 
@@ -139,6 +147,36 @@ class ChunkAgent:
             return self.estimate
         return told_calib(np.asarray(obs["calib"], np.float64) + self.calib_offset, self.calib_shift)
 
+    def _fit_routine(self, env) -> None:
+        """The markerless fit to the calibration routine's frames, from the given rough calibration
+        if any, else (or when that fails) from the coarse search. The true calibration only scores
+        it; a failed fit leaves the episode's own frames to do it."""
+        from anyview.markerless import Frame, MarkerlessError, fit_episode
+        from anyview.policies.calib_est.modeling import calib_errors
+        from anyview.sim.calibration_routine import routine_frames
+
+        if env is None or not hasattr(env, "scene"):
+            raise BadConfigError("a calibration routine needs the simulator's env (not a served robot)")
+        shown = routine_frames(env, self.self_calib_routine)
+        self.routine_poses = len(shown)
+        frames = [Frame(f.depth, f.joints, i) for i, f in enumerate(shown)]
+        if not frames:
+            self.self_failures.append("routine: no pose reachable clear of the scene")
+            return
+        # From the rough calibration the cell was given (--calib-error), then from the coarse search.
+        given = None if self.calib_shift is None else told_calib(np.asarray(env.camera.calib, np.float64), self.calib_shift)
+        for start in ([geo.calib_to_pose(given)] if given is not None else []) + [None]:
+            try:
+                r, _ = fit_episode(frames, env.camera.intrinsics, self._robot_mesh, start=start)
+                break
+            except MarkerlessError as e:
+                self.self_failures.append(f"routine, {len(frames)} poses, from {'the given' if start is not None else 'nothing'}: {e}")
+        else:
+            return
+        self.self_fit, self.estimate, self.routine_fitted = r, np.asarray(r.calib, np.float64), True
+        err = calib_errors(self.estimate, np.asarray(env.camera.calib, np.float64))
+        self.estimate_errors.append({**err, "frames": 0, "frames_used": r.frames, "residual_mm": r.residual_mm, "routine": True})
+
     def _update_self_calib(self, obs: dict) -> None:
         """Refit the markerless estimate with this frame while fewer than K were used. The fit reads
         the depth, the joint positions and the intrinsics; the true calibration only scores it."""
@@ -146,7 +184,7 @@ class ChunkAgent:
         from anyview.policies.calib_est.modeling import calib_errors
 
         step, self.steps = self.steps, self.steps + 1
-        if len(self.self_frames) >= self.self_calib_frames or step % self.self_calib_every:
+        if self.routine_fitted or len(self.self_frames) >= self.self_calib_frames or step % self.self_calib_every:
             return
         self.self_frames.append(Frame(np.asarray(obs["depth"]), np.asarray(obs["joints"], np.float64), len(self.self_frames)))
         # From the last estimate once there is one (the first frames differ little, so the coarse
@@ -190,6 +228,7 @@ class ChunkAgent:
                 "frames": len(self.self_frames), "calib": None if self.estimate is None else [float(x) for x in self.estimate],
                 "residual_mm": None if self.self_fit is None else self.self_fit.residual_mm,
                 "cpu_s": None if self.self_fit is None else self.self_fit.cpu_s, "failures": self.self_failures,
+                "routine_poses": self.routine_poses, "from_routine": self.routine_fitted,
             }  # fmt: skip
             return extras
         return estimate_extras(self.estimate_errors if self.estimator is not None else [])

@@ -55,6 +55,7 @@ class EvalConfig:
     calib: str = "exact"  # exact | estimated | self; with ``server``, estimated uses the server's --estimator
     self_frames: int = 4  # calib "self": the markerless estimate is fitted to K of the episode's frames,
     self_every: int = 1  # one every this many control steps from the first (1: the first K)
+    self_routine: int = 0  # calib "self": fit to a calibration routine of this many poses first (0: none)
     # Evaluate on the training store's own scenes (cameras and object placements) on purpose: the
     # in-sample half of a generalisation gap. Never a Table cell; eval_info.json says so.
     in_sample: bool = False
@@ -132,7 +133,8 @@ def _make_agent(cfg: EvalConfig, desc: dict):
         estimator = load_policy(cfg.estimator)
     self_frames = cfg.self_frames if cfg.calib == "self" else 0
     return ChunkAgent(policy, desc["n_obs"], cfg.n_action_steps, cfg.calib_noise, estimator=estimator, self_calib_frames=self_frames,
-                      calib_error=_error_size(cfg), self_calib_every=cfg.self_every)  # fmt: skip
+                      calib_error=_error_size(cfg), self_calib_every=cfg.self_every,
+                      self_calib_routine=cfg.self_routine if cfg.calib == "self" else 0)  # fmt: skip
 
 
 def _error_size(cfg: EvalConfig) -> tuple[float, float] | None:
@@ -169,6 +171,10 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
             raise BadConfigError(f"--calib self and {clash[0]} exclude each other: the policy is told the markerless estimate")
         if cfg.self_frames < 1 or cfg.self_every < 1:
             raise BadConfigError(f"--self-frames and --self-every must be >= 1, got {cfg.self_frames} and {cfg.self_every}")
+        if not 0 <= cfg.self_routine <= 5:
+            raise BadConfigError(f"--self-routine takes 0-5 poses, got {cfg.self_routine}")
+    elif cfg.self_routine:
+        raise BadConfigError("--self-routine belongs to --calib self (the routine's frames feed the markerless fit)")
         from anyview.markerless import registration
 
         registration()  # without small_gicp: one line now, not in every worker
@@ -339,6 +345,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
         "calib_source": "self" if cfg.calib == "self" else "estimated" if cfg.estimator or cfg.calib == "estimated" else "exact",
         "self_frames": cfg.self_frames if cfg.calib == "self" else None,  # markerless fit from K frames,
         "self_every": cfg.self_every if cfg.calib == "self" else None,  # one every this many steps
+        # Poses of the calibration routine shown before each episode (rendered on a copy of the state).
+        "self_routine": cfg.self_routine if cfg.calib == "self" else None,
         # Where that fit started: the told calibration (--calib-error's rough one, refined) or the coarse search.
         "self_start": ("told" if cfg.calib_error else "coarse search") if cfg.calib == "self" else None,
         "in_sample": cfg.in_sample,  # True: the training scenes themselves, not unseen ones
