@@ -3,6 +3,7 @@ to the true camera on rendered episodes of each task's `default` view space.
 
     python benchmarks/markerless.py --out docs/results/markerless/markerless.json            # 100 cameras x 8 tasks
     python benchmarks/markerless.py --tasks pick_cube --episodes 20 --out /tmp/mk.json      # a quick look
+    python benchmarks/markerless.py --routine 5 --out docs/results/markerless/routine.json  # eval --self-routine's fits
 
 For each task it generates (or reuses) a store of ``--episodes`` expert episodes from the test
 seeds (``--seed``, default 200000: nothing was tuned on them) with `anyview generate`'s own code,
@@ -19,6 +20,9 @@ coarse search (nothing trained, no true pose). Reported per task and over all ta
   a chosen frame that does not show the robot is left out as the command leaves it out
   (``frames_skipped``), the episode fitted from the others.
   Percentiles are over the fitted episodes; ``p95_with_misses`` counts a miss as an infinite error.
+
+With ``--routine K`` the frames are instead those of the calibration routine that
+``anyview eval --calib self --self-routine K`` shows before each episode (no store is made).
 
 The JSON is rewritten after every task, so an interrupted run keeps what it measured; rerunning
 with the same arguments skips the tasks already in it.
@@ -78,40 +82,65 @@ def summarise(rows: list[dict]) -> dict:
     }
 
 
-def run_task(task: str, args, robot: RobotMesh, cfg: MarkerlessConfig) -> dict:
-    n = args.per_task.get(task, args.episodes)
+def _fit_row(row: dict, frames, intr, truth: np.ndarray, pts: np.ndarray, robot: RobotMesh, cfg: MarkerlessConfig) -> dict:
+    """``row`` with the fit's errors against ``truth`` (or its one-line refusal in ``error``)."""
+    try:
+        r, skipped = fit_episode(frames, intr, robot, cfg)  # as `anyview calibrate --markerless` does
+    except MarkerlessError as err:
+        row["error"] = str(err)
+        return row
+    est = r.extrinsics
+    row.update(
+        task_space_mm=1000 * geo.task_space_error(est, truth, pts),
+        rotation_deg=geo.rotation_angle_deg(est, truth),
+        centre_mm=1000 * float(np.linalg.norm(geo.pose_inv(est)[:3, 3] - geo.pose_inv(truth)[:3, 3])),
+        residual_mm=r.residual_mm, inlier_fraction=r.inlier_fraction, cpu_s=r.cpu_s, wall_s=r.wall_s,
+        hypothesis=r.hypothesis, points=r.points, calib=r.calib, frames_used=r.frames, frames_skipped=skipped,
+    )  # fmt: skip
+    return row
+
+
+def _episodes(task: str, args, n: int):
+    """(row, frames, intrinsics, true T_cam_from_base) per camera: from a store of expert episodes
+    (``--frames`` spread over each), or, with ``--routine K``, from the K poses of the calibration
+    routine shown before each episode (no store: the env's reset and the routine's renders)."""
+    if args.routine:
+        from anyview.markerless import Frame
+        from anyview.sim.calibration_routine import routine_frames
+        from anyview.sim.env import FreeViewEnv
+
+        with FreeViewEnv(task, image_size=args.image_size, view_space=args.view_space) as env:
+            for e in range(n):
+                obs, _ = env.reset(args.seed + e)
+                shown = routine_frames(env, args.routine)
+                frames = [Frame(f.depth, f.joints, i) for i, f in enumerate(shown)]
+                row = {"episode": e, "seed": args.seed + e, "error": None, "poses": len(shown)}
+                yield row, frames, obs["intrinsics"], np.asarray(obs["extrinsics"], np.float64)
+        return
     store = Path(args.stores) / f"{task}-{args.view_space}-s{args.seed}-n{n}-{args.image_size}px.zarr"
-    t0 = time.time()
     if not store.exists():
         generate(task, n, store, image_size=args.image_size, workers=1, seed=args.seed,
                  view_space=args.view_space, progress=not args.quiet)  # fmt: skip
-    gen_s = time.time() - t0
     root = open_store(store)
+    for e in range(int(root["meta/episode_ends"].shape[0])):
+        frames, intr, _ = store_frames(root, e, args.frames, store)
+        row = {"episode": e, "seed": int(root["meta/seed"][e]), "error": None}
+        yield row, frames, intr, np.asarray(root["meta/extrinsics"][e], np.float64)
+
+
+def run_task(task: str, args, robot: RobotMesh, cfg: MarkerlessConfig) -> dict:
+    n = args.per_task.get(task, args.episodes)
     box = TASKS[task].workspace
     pts = np.vstack([box.corners(), box.center])
     rows = []
-    for e in range(int(root["meta/episode_ends"].shape[0])):
-        frames, intr, _ = store_frames(root, e, args.frames, store)
-        truth = np.asarray(root["meta/extrinsics"][e], np.float64)
-        row = {"episode": e, "seed": int(root["meta/seed"][e]), "error": None}
-        try:
-            r, skipped = fit_episode(frames, intr, robot, cfg)  # as `anyview calibrate --markerless` does
-        except MarkerlessError as err:
-            row["error"] = str(err)
-        else:
-            est = r.extrinsics
-            row.update(
-                task_space_mm=1000 * geo.task_space_error(est, truth, pts),
-                rotation_deg=geo.rotation_angle_deg(est, truth),
-                centre_mm=1000 * float(np.linalg.norm(geo.pose_inv(est)[:3, 3] - geo.pose_inv(truth)[:3, 3])),
-                residual_mm=r.residual_mm, inlier_fraction=r.inlier_fraction, cpu_s=r.cpu_s, wall_s=r.wall_s,
-                hypothesis=r.hypothesis, points=r.points, calib=r.calib, frames_used=r.frames, frames_skipped=skipped,
-            )  # fmt: skip
-        rows.append(row)
+    t0 = time.time()
+    for row, frames, intr, truth in _episodes(task, args, n):
+        rows.append(_fit_row(row, frames, intr, truth, pts, robot, cfg))
         if not args.quiet:
             msg = row["error"] or f"{row['task_space_mm']:.2f} mm {row['rotation_deg']:.3f} deg {row['cpu_s']:.2f} s"
-            print(f"{task} ep {e}: {msg}", flush=True)
-    return {"store": str(store), "generate_s": gen_s, "summary": summarise(rows), "per_episode": rows}
+            print(f"{task} ep {row['episode']}: {msg}", flush=True)
+    return {"source": f"routine of {args.routine} poses" if args.routine else "expert episodes' frames",
+            "wall_s": time.time() - t0, "summary": summarise(rows), "per_episode": rows}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=100, help="cameras (episodes) per task (default: 100)")
     p.add_argument("--episodes-of", default="", help="other counts for some tasks, e.g. push_stick=20,strike_ball=20")
     p.add_argument("--frames", type=int, default=4, help="frames per episode the fit uses (default: 4)")
+    p.add_argument("--routine", type=int, default=0, metavar="POSES", help="fit the frames of the calibration routine "
+                   "of this many poses (anyview eval --self-routine) instead of the expert episodes' (default: 0)")  # fmt: skip
     p.add_argument("--seed", type=int, default=200_000, help="first scene seed of the stores (default: 200000, test seeds)")
     p.add_argument("--view-space", default="default")
     p.add_argument("--image-size", type=int, default=64)
@@ -135,9 +166,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     report = json.loads(out.read_text()) if out.exists() else {}
-    same = {k: report.get("settings", {}).get(k) for k in ("episodes", "frames", "seed", "view_space", "image_size")}
+    same = {k: report.get("settings", {}).get(k) for k in ("episodes", "frames", "seed", "view_space", "image_size", "routine")}
     settings = {"episodes": args.episodes, "frames": args.frames, "seed": args.seed, "view_space": args.view_space,
-                "image_size": args.image_size}  # fmt: skip
+                "image_size": args.image_size, "routine": args.routine}  # fmt: skip
     same["episodes_of"] = report.get("settings", {}).get("episodes_of", {})
     settings["episodes_of"] = args.per_task
     if same != settings:

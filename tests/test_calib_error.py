@@ -91,6 +91,8 @@ def test_training_error_is_per_sample_and_epoch_bounded_and_leaves_the_truth(sto
         if k != "calib":
             np.testing.assert_array_equal(a[k].numpy(), ref[k].numpy())
     np.testing.assert_array_equal(noisy.calib, clean.calib)
+    np.testing.assert_array_equal(a["calib_true"].numpy(), ref["calib"].numpy())  # what the told one is off from
+    assert "calib_true" not in ref
     # __getitem__ gives epoch 0's sample, as the batch reader does.
     np.testing.assert_array_equal(noisy[int(ts[1])]["calib"].numpy(), a["calib"][1].numpy())
 

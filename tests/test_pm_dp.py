@@ -458,3 +458,52 @@ def test_pm_dp_with_the_workspace_view_trains_and_refuses_bad_settings():
     for extra, msg in (({"pm_view": "canonical"}, "pm_view"), ({"pm_view": "workspace", "pm_view_margin": 0.5}, "margin")):
         with pytest.raises(BadConfigError, match=msg):
             build(extra=extra)
+
+
+def test_anchored_keypoints_are_relative_and_survive_a_shift_of_every_point():
+    from anyview.policies.pm_dp.modeling import PointMapKeypoints
+
+    torch.manual_seed(0)
+    head = PointMapKeypoints(8, n_keypoints=6, anchor=True)
+    fmap = torch.randn(2, 8, 4, 4)
+    xyz = torch.rand(2, 3, 16, 16) * 0.8 - 0.4
+    valid = torch.ones(2, 1, 16, 16, dtype=torch.bool)
+    out = head(fmap, xyz, valid)
+    anchor = head.anchor_points.clone()
+    assert out.shape == (2, 5 * 3) and head.out_dim == 15
+    # A rigid calibration error moves every lifted point by (nearly) one offset: the anchored
+    # keypoints do not move, the anchor moves by it.
+    d = torch.tensor([0.05, -0.1, 0.07]).view(1, 3, 1, 1)
+    torch.testing.assert_close(head(fmap, xyz + d, valid), out, atol=1e-5, rtol=0)
+    torch.testing.assert_close(head.anchor_points, anchor + d.view(1, 3), atol=1e-5, rtol=0)
+    plain = PointMapKeypoints(8, n_keypoints=6)
+    assert plain.out_dim == 18 and not torch.allclose(plain(fmap, xyz + d, valid), plain(fmap, xyz, valid))
+
+
+def test_the_anchor_target_is_where_the_told_calibration_shows_the_gripper():
+    policy = build(extra={"pm_anchor": "gripper"}).train()
+    batch = make_batch()
+    raw = policy._true_state(batch)
+    raw[..., :3] = torch.tensor(np.random.default_rng(1).uniform(LO, HI, (B, N_OBS, 3)), dtype=torch.float32)
+    batch["state"] = policy.normalizer.normalize("state", raw)  # the tool point inside the workspace box
+    g = policy._true_state(batch)[:, -1, :3].double().numpy()  # the tool point, base frame (truth)
+    true = batch["calib"].double().numpy()
+    rng = np.random.default_rng(0)
+    told = np.stack([geo.calib_with_error(c, rng.normal(0, 0.02, 3), rng.normal(0, 0.03, 3)) for c in true])
+    batch = {**batch, "calib": torch.tensor(told, dtype=torch.float32), "calib_true": batch["calib"]}
+    target = policy.anchor_target(batch).view(B, -1, 3)[:, -1].double().numpy()  # the newest frame's
+    for i in range(B):  # the pixel showing g through the true camera, lifted through the told one
+        uv, z = geo.project_base_points(g[i][None], geo.calib_to_pose(true[i]), batch["intrinsics"][i].numpy())
+        cam = geo.backproject(uv, z, batch["intrinsics"][i].numpy())
+        seen = geo.transform_points(geo.pose_inv(geo.calib_to_pose(told[i])), cam)[0]
+        np.testing.assert_allclose(target[i], (seen - (np.array(LO) + HI) / 2) / ((np.array(HI) - LO) / 2), atol=1e-4)
+    assert np.abs(target - ((g - (np.array(LO) + HI) / 2) / ((np.array(HI) - LO) / 2))).max() > 0.01  # the error shows
+    loss = policy.compute_loss(batch, generator=torch.Generator().manual_seed(1))
+    loss.backward()
+    assert torch.isfinite(loss) and policy.obs_encoder.frame_encoder.backbone.head.to_maps.weight.grad.abs().sum() > 0
+    a = predict(policy.eval(), make_batch())
+    assert a.shape == (B, HORIZON, 9) and torch.isfinite(a).all()
+    for extra, kw, msg in (({"pm_anchor": "hand"}, {}, "pm_anchor"), ({"pm_anchor": "gripper", "pm_relative": True}, {}, "excludes"),
+                           ({"pm_anchor": "gripper"}, {"calib_noise": 0.01}, "excludes")):  # fmt: skip
+        with pytest.raises(BadConfigError, match=msg):
+            build(extra=extra, **kw)

@@ -248,6 +248,8 @@ class FreeViewDataset(torch.utils.data.Dataset):
             "calib": self.told_calib(ts, e, epoch),
             "intrinsics": torch.from_numpy(self.intrinsics[e]),
         }
+        if self.calib_error is not None:  # the store's own: what the told one is off from (pm_anchor's target)
+            out["calib_true"] = torch.from_numpy(self.calib[e])
         if self.object_cam is not None:
             out["object_cam"] = torch.from_numpy(self.object_cam[obs[:, -1]])
             out["object_base"] = torch.from_numpy(self.object_base[obs[:, -1]])
@@ -269,6 +271,8 @@ class FreeViewDataset(torch.utils.data.Dataset):
             "calib": self.told_calib(np.asarray([t]), np.asarray([e]))[0],
             "intrinsics": torch.from_numpy(self.intrinsics[e]),
         }
+        if self.calib_error is not None:
+            item["calib_true"] = torch.from_numpy(self.calib[e])
         if self.object_cam is not None:  # the newest frame's (auxiliary target, sim only)
             item["object_cam"] = torch.from_numpy(self.object_cam[obs[-1]])
             item["object_base"] = torch.from_numpy(self.object_base[obs[-1]])

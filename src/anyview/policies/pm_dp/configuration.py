@@ -26,6 +26,13 @@ it is, as for the STN baselines), e.g. ``anyview train --policy pm_dp ... policy
   (:mod:`anyview.nn.workspace_view`), ``pm_view_margin`` (1.1) times the projection's longer side:
   every camera, near or far, wide lens or narrow, then shows the workspace at one place and about
   one scale; ``camera`` keeps the camera's own framing.
+- ``pm_anchor`` (``none``): ``gripper`` asks the first keypoint to sit on the gripper as the
+  frame shows it (an auxiliary loss, ``pm_anchor_weight`` 1.0, on its distance to the tool point
+  mapped through the told calibration), and hands the network the other keypoints *relative to
+  it*. A rigid calibration error moves every lifted point, the gripper's own included, by nearly
+  the same offset near the workspace, so the relative keypoints survive it, and the state says
+  where the gripper truly is (issue 34). Meant for training with ``calib_error``; the
+  demonstrations' head then learns its target relative to the gripper too.
 
 Of the shared fields, pm_dp reads DP's (encoder small_cnn | resnet18_gn, encoder_dim, crop,
 n_obs_images, the UNet and the DDPM/DDIM settings), ``background_removal`` with its box, and
@@ -45,8 +52,9 @@ from anyview.policies.base import PolicyConfig
 KEYPOINT_MODES = ("xyz", "xyz+uv")
 DEPTH_SOURCES = ("sensor", "plane")
 VIEWS = ("camera", "workspace")
+ANCHORS = ("none", "gripper")
 PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, **POINT_MAP_DEFAULTS, "pm_depth": "sensor",
-                     "pm_view": "camera", "pm_view_margin": 1.1}  # fmt: skip
+                     "pm_view": "camera", "pm_view_margin": 1.1, "pm_anchor": "none", "pm_anchor_weight": 1.0}  # fmt: skip
 ENCODERS = ("small_cnn", "resnet18_gn")
 
 
@@ -66,6 +74,8 @@ class PointMapSettings:
     plane_z: float = 0.0  # with depth == "plane"
     view: str = "camera"
     view_margin: float = 1.1
+    anchor: str = "none"
+    anchor_weight: float = 1.0
 
     @property
     def uv(self) -> bool:
@@ -110,4 +120,12 @@ class PointMapSettings:
         margin = number(s["pm_view_margin"])
         if not margin >= 1.0:
             raise BadConfigError(f"policy.extra.pm_view_margin must be a number >= 1, got {s['pm_view_margin']!r}")
-        return cls(s["pm_keypoints"], s["pm_relative"], lo, hi, clip, s["pm_depth"], plane_z, s["pm_view"], margin)
+        if s["pm_anchor"] not in ANCHORS:
+            raise BadConfigError(f"policy.extra.pm_anchor must be one of {', '.join(ANCHORS)}, got {s['pm_anchor']!r}")
+        anchor_weight = number(s["pm_anchor_weight"])
+        if not anchor_weight >= 0:
+            raise BadConfigError(f"policy.extra.pm_anchor_weight must be a number >= 0, got {s['pm_anchor_weight']!r}")
+        if s["pm_anchor"] != "none" and (s["pm_relative"] or config.calib_noise > 0):
+            raise BadConfigError("policy.extra.pm_anchor=gripper excludes pm_relative and calib_noise (train with calib_error)")
+        return cls(s["pm_keypoints"], s["pm_relative"], lo, hi, clip, s["pm_depth"], plane_z, s["pm_view"], margin,
+                   s["pm_anchor"], anchor_weight)  # fmt: skip

@@ -29,12 +29,13 @@ DDPM objective, sampled with DDIM or DDPM.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from anyview.data.background import BackgroundRemoval
 from anyview.data.dataset import Normalizer
 from anyview.errors import BadConfigError
-from anyview.geometry import depth_to_point_map, plane_depth
+from anyview.geometry import depth_to_point_map, plane_depth, quat_to_mat_torch
 from anyview.nn.encoders import (
     _RGB_MEAN,
     _RGB_STD,
@@ -65,11 +66,15 @@ class PointMapKeypoints(nn.Module):
     """Feature map [N,C,h,w] + scaled point map [N,3,H,W] + validity [N,1,H,W] -> keypoints
     [N, K*3] (``xyz``) or [N, K*3 + 2K] (``xyz+uv``)."""
 
-    def __init__(self, in_channels: int, n_keypoints: int = N_KEYPOINTS, uv: bool = False) -> None:
+    def __init__(self, in_channels: int, n_keypoints: int = N_KEYPOINTS, uv: bool = False, anchor: bool = False) -> None:
         super().__init__()
         self.to_maps = nn.Conv2d(in_channels, n_keypoints, 1)
         self.uv = bool(uv)
-        self.out_dim = n_keypoints * (5 if uv else 3)
+        # pm_anchor: keypoint 0 is the anchor (trained onto the gripper), the others are given
+        # relative to it; the anchor itself is kept for the policy's loss, not handed on.
+        self.anchor = bool(anchor)
+        self.anchor_points: Tensor | None = None  # [N, 3] of the last forward (scaled units)
+        self.out_dim = n_keypoints * (5 if uv else 3) - (3 if anchor else 0)
 
     def points(self, fmap: Tensor, xyz: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
         """The xyz keypoints [N,K,3] (scaled point-map units) and the attention logits [N,K,h,w]."""
@@ -79,6 +84,9 @@ class PointMapKeypoints(nn.Module):
 
     def forward(self, fmap: Tensor, xyz: Tensor, valid: Tensor) -> Tensor:
         kp, logits = self.points(fmap, xyz, valid)
+        if self.anchor:
+            self.anchor_points = kp[:, 0]
+            kp = kp[:, 1:] - kp[:, :1]
         out = kp.flatten(1)
         if self.uv:
             out = torch.cat([out, expected_uv(logits)], dim=-1)
@@ -88,11 +96,12 @@ class PointMapKeypoints(nn.Module):
 class PointMapCNN(nn.Module):
     """The cpu preset's small CNN on the 7-channel input, with the point-map keypoint head."""
 
-    def __init__(self, out_dim: int = 128, uv: bool = False, width: int = 32, n_keypoints: int = N_KEYPOINTS) -> None:
+    def __init__(self, out_dim: int = 128, uv: bool = False, width: int = 32, n_keypoints: int = N_KEYPOINTS,
+                 anchor: bool = False) -> None:  # fmt: skip
         super().__init__()
         self.out_dim = int(out_dim)
         self.features = SmallCNN(IN_CHANNELS, out_dim, width, n_keypoints).features  # the same layers
-        self.head = PointMapKeypoints(2 * width, n_keypoints, uv)
+        self.head = PointMapKeypoints(2 * width, n_keypoints, uv, anchor)
         self.proj = nn.Linear(self.head.out_dim, out_dim)
 
     def feature_map(self, x: Tensor) -> Tensor:
@@ -105,12 +114,12 @@ class PointMapCNN(nn.Module):
 class PointMapResNet(nn.Module):
     """ResNet-18-GN on the 7-channel input: its average pool beside the keypoint head on its last map."""
 
-    def __init__(self, out_dim: int = 512, uv: bool = False, n_keypoints: int = N_KEYPOINTS) -> None:
+    def __init__(self, out_dim: int = 512, uv: bool = False, n_keypoints: int = N_KEYPOINTS, anchor: bool = False) -> None:
         super().__init__()
         self.out_dim = int(out_dim)
         r = ResNet18GN(IN_CHANNELS, out_dim)
         self.stem, self.layers = r.stem, r.layers  # its own projection is replaced below
-        self.head = PointMapKeypoints(512, n_keypoints, uv)
+        self.head = PointMapKeypoints(512, n_keypoints, uv, anchor)
         self.proj = nn.Linear(512 + self.head.out_dim, out_dim)
 
     def feature_map(self, x: Tensor) -> Tensor:
@@ -259,10 +268,11 @@ def make_point_map_encoder(config: PolicyConfig, settings: PointMapSettings) -> 
     n_images = config.n_obs if config.n_obs_images is None else config.n_obs_images
     if not 1 <= n_images <= config.n_obs:
         raise BadConfigError(f"n_obs_images must be in 1..n_obs={config.n_obs}, got {config.n_obs_images}")
+    anchor = settings.anchor != "none"
     if config.encoder == "small_cnn":
-        backbone: nn.Module = PointMapCNN(config.encoder_dim, settings.uv)
+        backbone: nn.Module = PointMapCNN(config.encoder_dim, settings.uv, anchor=anchor)
     else:
-        backbone = PointMapResNet(config.encoder_dim, settings.uv)
+        backbone = PointMapResNet(config.encoder_dim, settings.uv, anchor=anchor)
     crop = CropAugment(config.crop) if config.crop else None
     frame = PointMapEncoder(backbone, settings, crop)
     state_mlp = StateMLP(config.state_dim, config.state_embed_dim, config.state_embed_dim)
@@ -288,7 +298,42 @@ class PointMapDiffusionPolicy(DiffusionPolicy):
 
     def _inputs(self, batch: dict[str, Tensor], training: bool, generator: torch.Generator | None) -> dict[str, Tensor]:
         # Training batches carry normalised states and get the calibration noise; observations do not.
-        return self._with_inputs(batch, training, generator if training else False)
+        out = self._with_inputs(batch, training, generator if training else False)
+        if training and self.settings.anchor != "none" and self.demo_head is not None and self.demo_key == "demo_base":
+            # The features see the scene relative to the gripper, so the head learns where the
+            # demonstration goes relative to it too (the gripper's true position, from the state).
+            target = batch[self.demo_key].float()  # [B, 3 * components]
+            g = self._true_state(batch)[:, -1, :3]
+            out[self.demo_key] = (target.view(len(target), -1, 3) - g[:, None]).flatten(1)
+        return out
+
+    def _true_state(self, batch: dict[str, Tensor]) -> Tensor:
+        """A training batch's states [B, T, 9], un-normalised (metres, quaternion, fingers)."""
+        if self.normalizer is None:
+            raise BadConfigError("pm_anchor needs the normaliser the policy is trained with")
+        return self.normalizer.unnormalize("state", batch["state"].float())
+
+    def compute_loss(self, batch: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+        loss = super().compute_loss(batch, generator)
+        if self.settings.anchor == "none":
+            return loss
+        return loss + self.settings.anchor_weight * F.mse_loss(self.obs_encoder.frame_encoder.backbone.head.anchor_points,
+                                                               self.anchor_target(batch))  # fmt: skip
+
+    def anchor_target(self, batch: dict[str, Tensor]) -> Tensor:
+        """Where the anchor keypoint should sit [B*k, 3] (scaled point-map units): each encoded
+        frame's true tool point, mapped through the camera as it truly is and lifted back
+        through the told calibration, i.e. where the frame's lifted points show the gripper."""
+        k = self.obs_encoder.n_images
+        g = self._true_state(batch)[:, -k:, :3].flatten(0, 1)  # [B*k, 3], the encoder's frame order
+        told = batch["calib"].float().repeat_interleave(k, dim=0)
+        true = batch.get("calib_true", batch["calib"]).float().repeat_interleave(k, dim=0)
+        r_true, r_told = quat_to_mat_torch(true[:, 3:7]), quat_to_mat_torch(told[:, 3:7])
+        cam = torch.einsum("nij,nj->ni", r_true, g) + true[:, :3]
+        seen = torch.einsum("nji,nj->ni", r_told, cam - told[:, :3])
+        lo, hi = self.obs_encoder.frame_encoder.box_lo, self.obs_encoder.frame_encoder.box_hi
+        clip = self.obs_encoder.frame_encoder.clip
+        return ((seen - (lo + hi) * 0.5) / ((hi - lo) * 0.5)).clamp(-clip, clip)
 
     def _with_inputs(
         self, batch: dict[str, Tensor], state_normalised: bool, noise: torch.Generator | None | bool
