@@ -53,7 +53,9 @@ TASK_ORDER = ["pick_cube", "strike_ball", "push_stick", "pull_drawer", "plan_pat
 
 
 def _pct(x: list[float], q: float) -> float | None:
-    return float(np.percentile(x, q)) if len(x) else None
+    # "higher": with misses counted as infinite, a percentile past the fitted ones is inf, not the
+    # NaN that interpolating towards inf gives.
+    return float(np.percentile(x, q, method="higher" if np.isinf(x).any() else "linear")) if len(x) else None
 
 
 def summarise(rows: list[dict]) -> dict:
