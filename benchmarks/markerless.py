@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     report.update(
         settings=settings, config={k: v for k, v in vars(cfg).items()}, mesh_points=len(robot.local_points),
         mesh_build_cpu_s=time.process_time() - t0, machine={"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-        "note": "fits run one at a time in one process (one core), niced, beside another job on a 2-core machine"},
+        "note": "fits run one at a time in one process (one core)"},
     )  # fmt: skip
     report.setdefault("tasks", {})
     for task in tasks:
