@@ -18,7 +18,8 @@ from anyview.policies.loading import load_policy
 
 torch.set_num_threads(1)
 run = sys.argv[1]
-cfg = yaml.safe_load(open(f"{run}/config.yaml"))
+with open(f"{run}/config.yaml") as f:
+    cfg = yaml.safe_load(f)
 pol = load_policy(run).eval()
 ds = FreeViewDataset(cfg["dataset"], episodes=cfg["val_episodes"][:10], n_obs=pol.config.n_obs, horizon=pol.config.horizon,
                      normalizer=pol.normalizer, calib_error=(0.03, 3.0), calib_error_seed=5,
