@@ -102,10 +102,11 @@ def _fit_row(row: dict, frames, intr, truth: np.ndarray, pts: np.ndarray, robot:
     return row
 
 
-def _episodes(task: str, args, n: int):
+def _episodes(task: str, args, n: int, meta: dict):
     """(row, frames, intrinsics, true T_cam_from_base) per camera: from a store of expert episodes
-    (``--frames`` spread over each), or, with ``--routine K``, from the K poses of the calibration
-    routine shown before each episode (no store: the env's reset and the routine's renders)."""
+    (``--frames`` spread over each; ``meta`` gets the store and its generation time), or, with
+    ``--routine K``, from the K poses of the calibration routine shown before each episode (no
+    store: the env's reset and the routine's renders)."""
     if args.routine:
         from anyview.markerless import Frame
         from anyview.sim.calibration_routine import routine_frames
@@ -120,9 +121,11 @@ def _episodes(task: str, args, n: int):
                 yield row, frames, obs["intrinsics"], np.asarray(obs["extrinsics"], np.float64)
         return
     store = Path(args.stores) / f"{task}-{args.view_space}-s{args.seed}-n{n}-{args.image_size}px.zarr"
+    t0 = time.time()
     if not store.exists():
         generate(task, n, store, image_size=args.image_size, workers=1, seed=args.seed,
                  view_space=args.view_space, progress=not args.quiet)  # fmt: skip
+    meta.update(store=str(store), generate_s=time.time() - t0)
     root = open_store(store)
     for e in range(int(root["meta/episode_ends"].shape[0])):
         frames, intr, _ = store_frames(root, e, args.frames, store)
@@ -134,14 +137,14 @@ def run_task(task: str, args, robot: RobotMesh, cfg: MarkerlessConfig) -> dict:
     n = args.per_task.get(task, args.episodes)
     box = TASKS[task].workspace
     pts = np.vstack([box.corners(), box.center])
-    rows = []
+    rows, meta = [], {}
     t0 = time.time()
-    for row, frames, intr, truth in _episodes(task, args, n):
+    for row, frames, intr, truth in _episodes(task, args, n, meta):
         rows.append(_fit_row(row, frames, intr, truth, pts, robot, cfg))
         if not args.quiet:
             msg = row["error"] or f"{row['task_space_mm']:.2f} mm {row['rotation_deg']:.3f} deg {row['cpu_s']:.2f} s"
             print(f"{task} ep {row['episode']}: {msg}", flush=True)
-    return {"source": f"routine of {args.routine} poses" if args.routine else "expert episodes' frames",
+    return {"source": f"routine of {args.routine} poses" if args.routine else "expert episodes' frames", **meta,
             "wall_s": time.time() - t0, "summary": summarise(rows), "per_episode": rows}  # fmt: skip
 
 

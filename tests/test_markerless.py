@@ -152,6 +152,15 @@ def test_without_the_registration_library_one_line_says_how_to_get_it(monkeypatc
         fit(frames_of(ep, 2), ep["intrinsics"], robot)
 
 
+def test_eval_calib_self_without_the_registration_library_stops_before_writing(monkeypatch, tmp_path):
+    from anyview.evaluation import EvalConfig, evaluate
+
+    monkeypatch.setitem(sys.modules, "small_gicp", None)
+    with pytest.raises(MarkerlessError, match="pip install small_gicp"):
+        evaluate(EvalConfig(checkpoint="expert", task=TASK, episodes=1, workers=1, calib="self"), tmp_path / "ev")
+    assert not (tmp_path / "ev").exists()
+
+
 def test_eval_calib_self_tells_the_policy_the_markerless_estimate(tmp_path):
     from anyview.evaluation import EvalConfig, evaluate
 

@@ -171,13 +171,15 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
             raise BadConfigError(f"--calib self and {clash[0]} exclude each other: the policy is told the markerless estimate")
         if cfg.self_frames < 1 or cfg.self_every < 1:
             raise BadConfigError(f"--self-frames and --self-every must be >= 1, got {cfg.self_frames} and {cfg.self_every}")
-        if not 0 <= cfg.self_routine <= 5:
-            raise BadConfigError(f"--self-routine takes 0-5 poses, got {cfg.self_routine}")
-    elif cfg.self_routine:
-        raise BadConfigError("--self-routine belongs to --calib self (the routine's frames feed the markerless fit)")
+        from anyview.sim.calibration_routine import MAX_POSES
+
+        if not 0 <= cfg.self_routine <= MAX_POSES:
+            raise BadConfigError(f"--self-routine takes 0-{MAX_POSES} poses, got {cfg.self_routine}")
         from anyview.markerless import registration
 
         registration()  # without small_gicp: one line now, not in every worker
+    elif cfg.self_routine:
+        raise BadConfigError("--self-routine belongs to --calib self (the routine's frames feed the markerless fit)")
     if cfg.task not in TASKS:
         raise UnknownNameError("task", cfg.task, TASKS)
     if cfg.protocol not in PROTOCOLS:

@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 
 from anyview import geometry as geo
-from anyview.sim.tasks.common import down
+from anyview.sim.tasks.common import TABLE_TOP_Z, down
 
 # Where the tool point goes, as fractions of the workspace box (x, y from its centre towards its
 # corners; z above the table): four corners of the box's central half, then its centre.
@@ -33,6 +33,7 @@ _YAWS = (0.6, -0.6, -0.6, 0.6, 0.0)  # radians: another wrist turn per pose, so 
 HEIGHT = 0.14  # metres of the tool point above the table at first
 RAISE = 0.05  # metres added while the posed arm touches something
 TRIES = 4
+MAX_POSES = len(_PLACES)
 
 
 @dataclass(frozen=True)
@@ -47,8 +48,8 @@ class RoutineFrame:
 
 def routine_targets(workspace, k: int, table_z: float) -> list[tuple[np.ndarray, float]]:
     """The first ``k`` (tool point in the base frame, yaw) places of the routine."""
-    if not 1 <= k <= len(_PLACES):
-        raise ValueError(f"a calibration routine has 1-{len(_PLACES)} poses, got {k}")
+    if not 1 <= k <= MAX_POSES:
+        raise ValueError(f"a calibration routine has 1-{MAX_POSES} poses, got {k}")
     lo, hi = np.asarray(workspace.lo, np.float64), np.asarray(workspace.hi, np.float64)
     c, size = (lo + hi) / 2.0, hi - lo
     return [(np.array([c[0] + fx * size[0], c[1] + fy * size[1], table_z + HEIGHT]), yaw)
@@ -60,8 +61,9 @@ def solve_ik(model: mujoco.MjModel, data: mujoco.MjData, site: str, qpos_adr: np
     """Damped least squares on the arm's joints (``qpos_adr``) until ``site`` is at the world
     pose; writes ``data.qpos`` (joint limits kept) and returns the position error (metres)."""
     sid = model.site(site).id
-    dof = np.array([model.jnt_dofadr[j] for j in range(model.njnt) if model.jnt_qposadr[j] in set(qpos_adr.tolist())])
-    jnt = np.array([j for j in range(model.njnt) if model.jnt_qposadr[j] in set(qpos_adr.tolist())])
+    adr = set(qpos_adr.tolist())
+    jnt = np.array([j for j in range(model.njnt) if model.jnt_qposadr[j] in adr])
+    dof = model.jnt_dofadr[jnt]
     lo, hi = model.jnt_range[jnt, 0], model.jnt_range[jnt, 1]
     jp, jr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
     for _ in range(iters):
@@ -95,8 +97,6 @@ def routine_frames(env, k: int = 4) -> list[RoutineFrame]:
 
     Poses the inverse kinematics cannot reach within 1 cm, or whose arm still touches the scene
     after :data:`TRIES` raises, are left out (the fit then has fewer frames)."""
-    from anyview.sim.tasks.common import TABLE_TOP_Z
-
     s = env.scene
     model = s.model
     scratch = copy.copy(s.data)  # the episode's own state is never written
@@ -124,4 +124,4 @@ def routine_frames(env, k: int = 4) -> list[RoutineFrame]:
     return frames
 
 
-__all__ = ["RoutineFrame", "routine_frames", "routine_targets", "solve_ik"]
+__all__ = ["MAX_POSES", "RoutineFrame", "routine_frames", "routine_targets", "solve_ik"]

@@ -331,9 +331,9 @@ class PointMapDiffusionPolicy(DiffusionPolicy):
         r_true, r_told = quat_to_mat_torch(true[:, 3:7]), quat_to_mat_torch(told[:, 3:7])
         cam = torch.einsum("nij,nj->ni", r_true, g) + true[:, :3]
         seen = torch.einsum("nji,nj->ni", r_told, cam - told[:, :3])
-        lo, hi = self.obs_encoder.frame_encoder.box_lo, self.obs_encoder.frame_encoder.box_hi
-        clip = self.obs_encoder.frame_encoder.clip
-        return ((seen - (lo + hi) * 0.5) / ((hi - lo) * 0.5)).clamp(-clip, clip)
+        enc = self.obs_encoder.frame_encoder  # scaled as the encoder scales its points
+        ok = torch.ones((len(seen), 1, 1, 1), dtype=torch.bool, device=seen.device)
+        return scale_points_(seen.view(-1, 3, 1, 1), ok, enc.box_lo, enc.box_hi, enc.clip).view(-1, 3)
 
     def _with_inputs(
         self, batch: dict[str, Tensor], state_normalised: bool, noise: torch.Generator | None | bool
