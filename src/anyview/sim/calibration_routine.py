@@ -4,7 +4,8 @@ Markerless self-calibration (:mod:`anyview.markerless`) registers the robot's po
 depth. At an episode's start pose the arm is often half out of a camera's frame and hardly
 moves for the first steps, so a fit from the first frames is often wrong or late (issue 34:
 21 of 50 within 5 mm). Hydra (arXiv 2504.20584) moves the robot through a few configurations
-first; so does this: the tool point visits ``k`` places over the task's workspace, pointing down,
+first; so does this: the tool point visits ``k`` places over the task's workspace (or the clear
+part of it a task names, ``Task.routine_box``), pointing down,
 each with another yaw, high enough to clear the task's objects, and the camera records a depth
 frame and the joint positions at each.
 
@@ -106,7 +107,8 @@ def routine_frames(env, k: int = 4) -> list[RoutineFrame]:
     before = {(int(c.geom1), int(c.geom2)) for c in scratch.contact[: scratch.ncon]}
     q_start = scratch.qpos[s.arm_qpos_adr].copy()
     frames: list[RoutineFrame] = []
-    for pos, yaw in routine_targets(env.task.workspace, k, TABLE_TOP_Z):
+    box = env.task.routine_box or env.task.workspace
+    for pos, yaw in routine_targets(box, k, TABLE_TOP_Z):
         for attempt in range(TRIES):
             target = pos + np.array([0.0, 0.0, RAISE * attempt])
             scratch.qpos[s.arm_qpos_adr] = q_start  # each pose solved from the start pose

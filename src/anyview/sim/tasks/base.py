@@ -39,6 +39,9 @@ class Task(abc.ABC):
     table_height: ClassVar[float] = 0.8  # world z of the table top
     table_friction: ClassVar[tuple[float, float, float]] = (1.0, 5e-3, 1e-4)
     workspace: ClassVar[Box]  # base frame: where the gripper and the task objects move
+    # Where the calibration routine (anyview.sim.calibration_routine) shows the arm; None: the
+    # workspace. A task whose fixtures fill the workspace's centre names a clear part of it.
+    routine_box: ClassVar[Box | None] = None
     # Check ``failure`` after every physics substep (2 ms), not only every control step
     # (100 ms): a brief touch of a wall must not slip through.
     failure_every_substep: ClassVar[bool] = False

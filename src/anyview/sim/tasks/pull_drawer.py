@@ -86,6 +86,10 @@ class PullDrawer(Task):
     description = "grasp the red handle on the cabinet's front and pull the drawer open"
     max_steps = 80
     workspace = Box(lo=(0.3, -0.25, TABLE_TOP_Z), hi=(0.9, 0.25, 0.2))
+    # The calibration routine's poses stay in front of the handle: over the workspace's centre
+    # they hang above and behind the cabinet, at the frame's top edge and partly hidden by it,
+    # and the fit refused 3 of 40 development cameras (docs/results/markerless).
+    routine_box = Box(lo=(0.3, -0.3, TABLE_TOP_Z), hi=(0.5, 0.3, 0.2))
     place_x = (-0.03, 0.03)
     place_y = (-0.06, 0.06)
 
