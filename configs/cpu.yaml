@@ -11,7 +11,8 @@
 #   policies without the head (bct, act). pm_dp from free views, 300 episodes through export and
 #   import (docs/results/labels), development seeds: pick_cube 6% without any head, next_event
 #   94%, end 96%; arrange_bottle next_event 56%, end 10% (its end pose names no bottle). Test
-#   seeds 200000+, next_event: pick_cube 92%, arrange_bottle 72%, push_stick 100%.
+#   seeds 200000+, next_event: pick_cube 92%, arrange_bottle 72%, push_stick 100%; arrange_bottle
+#   trained for 90 epochs (`--preset cpu_fast --epochs 90`; 6,400 steps are 27 of its epochs) 88%.
 # - the simulator-only object head (policy.aux_object_weight: the objects' true positions from
 #   data/object_state) is off: no real dataset has that label. It took one fixed camera's DP
 #   on pick_cube from 46% to 76% and pm_dp from 6% to 98% (docs/results/point_maps); a run that
