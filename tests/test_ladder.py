@@ -92,6 +92,7 @@ def test_grasp_steps_find_the_first_closing_action():
     assert grasp_steps(ds).tolist() == [6, -1]
 
 
+@pytest.mark.slow  # 10 push_stick episodes generated, a training and the probes (~22 s): make test-slow, and CI, run it
 def test_probes_on_a_task_without_a_grasp_probe_the_first_object(tmp_path):
     """push_stick's expert never closes the fingers: the linear probe falls back to the first
     task object's starting position instead of refusing for want of grasp episodes."""

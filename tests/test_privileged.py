@@ -230,6 +230,7 @@ def test_train_refuses_privileged_for_other_policies(store, tmp_path, policy):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow  # a privileged DP trained, then 4 episodes in one and two worker processes (~25 s): make test-slow, and CI, run it
 def test_privileged_dp_trains_and_evaluates(store, tmp_path):
     run = tmp_path / "run"
     old = torch.get_num_threads()
