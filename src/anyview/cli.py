@@ -384,7 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "control steps from the first, so the arm has moved between them (default: %(default)s, the first "
                    "frames); with --calib-error the policy acts on that rough calibration meanwhile")  # fmt: skip
     s.add_argument("--self-routine", type=int, default=0, metavar="POSES", help="--calib self: before each episode the "
-                   "arm shows itself to the camera at this many poses over the workspace (0-5; a calibration routine, "
+                   "arm shows itself to the camera at this many poses over the workspace (0-5; pull_drawer's stand in "
+                   "front of its cabinet; a calibration routine, "
                    "rendered on a copy of the state so the episode is unchanged) and the fit uses those frames; the "
                    "episode's own frames only if that fit fails (default: %(default)s, no routine)")  # fmt: skip
     _add(s, "--estimator")
