@@ -39,9 +39,11 @@ test: $(STAMP)
 test-durations: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow" $(XDIST) --record-durations tests/durations.json
 
-# `make test` with the line coverage of src/anyview (terminal summary, and coverage.json).
+# The line coverage of src/anyview over what CI runs, `make test` and `make test-slow` (terminal
+# summary, and coverage.json); COVER_MARK="not slow" for `make test`'s alone.
+COVER_MARK ?=
 coverage: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow" $(XDIST) --cov=anyview --cov-report=term --cov-report=json:coverage.json
+	$(BIN)/python -m pytest -q $(if $(COVER_MARK),-m "$(COVER_MARK)") $(XDIST) --cov=anyview --cov-report=term --cov-report=json:coverage.json
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q $(XDIST)

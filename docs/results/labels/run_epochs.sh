@@ -19,8 +19,10 @@ if [ ! -d $s.zarr ]; then
   rm -rf $s.folder; anyview export $s.sim.zarr --format folder --out $s.folder
   anyview import $s.folder --out $s.zarr && rm -rf $s.folder
 fi
-run=$L/pm_dp-$t-next_event-fast90ep
-anyview train --policy pm_dp --dataset $s.zarr --out $run --preset cpu_fast --epochs ${EPOCHS:-90} threads=2 \
+# PRESET=cpu: the cpu preset's own 90 epochs, without the published runs' 6,400-step cap.
+preset=${PRESET:-cpu_fast}
+run=$L/pm_dp-$t-next_event-${preset#cpu_}90ep
+anyview train --policy pm_dp --dataset $s.zarr --out $run --preset $preset --epochs ${EPOCHS:-90} threads=2 \
   policy.aux_demo_target=next_event
 if [ "${SPLIT:-dev}" = test ]; then seed=200000; else seed=100000; fi
 [ -f $run/eval_${SPLIT:-dev}/eval_info.json ] || anyview eval --checkpoint $run --task $t --episodes 50 \
