@@ -57,7 +57,10 @@ from anyview.errors import AnyviewError
 
 JOINT_DIM = 9  # the Panda's 7 arm angles (radians) and 2 finger joints (metres): SPEC §4 data/joints
 ROBOT_ROOT_BODY = "robot0_link0"  # the arm and its gripper; not robosuite's mount (a real robot's differs)
-MAX_DEPTH_M = 5.0  # depth beyond this is ignored (a far wall says nothing about the robot)
+# Depth beyond this is ignored (a far wall says nothing about the robot). 8 m, not 5: the paper
+# space's pull_drawer cameras stand 3-5 m to the side and 1.5-4 m up, and at 5 m 9 of 30
+# development cameras kept no pixel (docs/results/markerless).
+MAX_DEPTH_M = 8.0
 
 
 class MarkerlessError(AnyviewError):
