@@ -206,21 +206,22 @@ def test_the_calibration_routine_pins_the_camera_and_leaves_the_episode_as_it_wa
 
 
 def test_the_routine_stays_inside_each_workspace_and_in_front_of_the_drawer():
-    from anyview.sim.calibration_routine import MAX_POSES, routine_targets
+    from anyview.sim.calibration_routine import MAX_POSES, routine_box, routine_targets
     from anyview.sim.tasks import TASKS, task_names
     from anyview.sim.tasks.common import TABLE_TOP_Z
-    from anyview.sim.tasks.pull_drawer import FRONT_X, HANDLE_OFF
+    from anyview.sim.tasks.pull_drawer import FRONT_X, HANDLE_OFF, PullDrawer
+
+    def tools(name):
+        return np.array([p for p, _ in routine_targets(routine_box(TASKS[name]), MAX_POSES, TABLE_TOP_Z)])
 
     for name in task_names():
-        task = TASKS[name]
-        box = task.routine_box or task.workspace
-        ws_lo, ws_hi = np.asarray(task.workspace.lo), np.asarray(task.workspace.hi)
-        for pos, _ in routine_targets(box, MAX_POSES, TABLE_TOP_Z):
-            assert np.all(pos[:2] >= ws_lo[:2]) and np.all(pos[:2] <= ws_hi[:2]), (name, pos)
-    # pull_drawer's poses stand in front of its handle (3 cm margin for the hand's width), where
-    # the cabinet hides none of the arm from the side cameras.
-    tools = np.array([p for p, _ in routine_targets(TASKS["pull_drawer"].routine_box, MAX_POSES, TABLE_TOP_Z)])
-    assert tools[:, 0].max() < FRONT_X - 0.03 - HANDLE_OFF - 0.03, tools
+        ws = TASKS[name].workspace
+        pos = tools(name)[:, :2]
+        assert np.all(pos >= np.asarray(ws.lo)[:2]) and np.all(pos <= np.asarray(ws.hi)[:2]), (name, pos)
+    # pull_drawer's poses stand in front of its handle, wherever its placement puts the cabinet
+    # (and 3 cm for the hand's width), where the cabinet hides none of the arm from the side cameras.
+    front = FRONT_X + min(PullDrawer.place_x) - HANDLE_OFF - 0.03
+    assert tools("pull_drawer")[:, 0].max() < front, tools("pull_drawer")
 
 
 def test_eval_calib_self_from_a_routine_tells_the_policy_that_fit(tmp_path):

@@ -24,6 +24,7 @@ preset=${PRESET:-cpu_fast}
 run=$L/pm_dp-$t-next_event-${preset#cpu_}90ep
 anyview train --policy pm_dp --dataset $s.zarr --out $run --preset $preset --epochs ${EPOCHS:-90} threads=2 \
   policy.aux_demo_target=next_event
-if [ "${SPLIT:-dev}" = test ]; then seed=200000; else seed=100000; fi
-[ -f $run/eval_${SPLIT:-dev}/eval_info.json ] || anyview eval --checkpoint $run --task $t --episodes 50 \
-  --seed $seed --view-space default --workers 2 --videos 2 --out $run/eval_${SPLIT:-dev}
+split=${SPLIT:-dev}
+if [ $split = test ]; then seed=200000; else seed=100000; fi
+[ -f $run/eval_$split/eval_info.json ] || anyview eval --checkpoint $run --task $t --episodes 50 \
+  --seed $seed --view-space default --workers 2 --videos 2 --out $run/eval_$split

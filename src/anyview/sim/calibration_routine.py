@@ -47,6 +47,11 @@ class RoutineFrame:
     tool: np.ndarray  # base-frame tool point reached (metres)
 
 
+def routine_box(task):
+    """The box the routine's poses spread over: the task's ``routine_box``, else its workspace."""
+    return task.routine_box or task.workspace
+
+
 def routine_targets(workspace, k: int, table_z: float) -> list[tuple[np.ndarray, float]]:
     """The first ``k`` (tool point in the base frame, yaw) places of the routine."""
     if not 1 <= k <= MAX_POSES:
@@ -107,8 +112,7 @@ def routine_frames(env, k: int = 4) -> list[RoutineFrame]:
     before = {(int(c.geom1), int(c.geom2)) for c in scratch.contact[: scratch.ncon]}
     q_start = scratch.qpos[s.arm_qpos_adr].copy()
     frames: list[RoutineFrame] = []
-    box = env.task.routine_box or env.task.workspace
-    for pos, yaw in routine_targets(box, k, TABLE_TOP_Z):
+    for pos, yaw in routine_targets(routine_box(env.task), k, TABLE_TOP_Z):
         for attempt in range(TRIES):
             target = pos + np.array([0.0, 0.0, RAISE * attempt])
             scratch.qpos[s.arm_qpos_adr] = q_start  # each pose solved from the start pose
@@ -126,4 +130,4 @@ def routine_frames(env, k: int = 4) -> list[RoutineFrame]:
     return frames
 
 
-__all__ = ["MAX_POSES", "RoutineFrame", "routine_frames", "routine_targets", "solve_ik"]
+__all__ = ["MAX_POSES", "RoutineFrame", "routine_box", "routine_frames", "routine_targets", "solve_ik"]
