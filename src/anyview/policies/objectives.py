@@ -15,6 +15,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from anyview.errors import UnknownNameError
+from anyview.nn.noise_schedules import DDIMSchedule, DDPMSchedule
 
 NetFn = Callable[[Tensor, Tensor], Tensor]
 
@@ -34,28 +35,20 @@ def randn(shape: tuple[int, ...], generator: torch.Generator | None, device: tor
 class DiffusionObjective:
     """DDPM training (epsilon prediction, squared-cosine betas); DDIM or full DDPM sampling."""
 
+    prediction_type = "epsilon"  # what the network predicts: the noise (DP3's subclass: the sample)
+
     def __init__(self, num_train_timesteps: int, num_inference_steps: int, sampler: str = "ddim") -> None:
         if sampler not in SAMPLERS:
             raise UnknownNameError("sampler", sampler, SAMPLERS)
-        # Imported here, not at the top: diffusers pulls in torch._dynamo (~1.5 s), which every
-        # process that only lists, checks or refuses (the CLI's errors, `anyview tasks`) need not pay.
-        from diffusers import DDIMScheduler, DDPMScheduler
-
-        common = {
-            "num_train_timesteps": num_train_timesteps,
-            "beta_schedule": "squaredcos_cap_v2",
-            "clip_sample": True,
-            "prediction_type": "epsilon",
-        }
         self.num_train_timesteps = int(num_train_timesteps)
-        self.train_scheduler = DDPMScheduler(**common)
+        self.train_scheduler = DDPMSchedule(num_train_timesteps, self.prediction_type)
         self.sampler = sampler
         if sampler == "ddim":
-            # set_alpha_to_one: the last DDIM step lands on the clean sample, as in diffusion_policy.
-            self.sample_scheduler = DDIMScheduler(**common, set_alpha_to_one=True, steps_offset=0)
+            # The last DDIM step lands on the clean sample (alpha-bar 1), as in diffusion_policy.
+            self.sample_scheduler = DDIMSchedule(num_train_timesteps, self.prediction_type)
             self.num_sample_steps = int(num_inference_steps)
         else:
-            self.sample_scheduler = DDPMScheduler(**common)
+            self.sample_scheduler = DDPMSchedule(num_train_timesteps, self.prediction_type)
             self.num_sample_steps = self.num_train_timesteps
 
     def loss(self, net_fn: NetFn, x0: Tensor, generator: torch.Generator | None = None) -> Tensor:
@@ -78,7 +71,7 @@ class DiffusionObjective:
         for t in sched.timesteps:
             eps = net_fn(x, t.to(device))
             # An int step: with a tensor, the scheduler's table lookups cost ~20% of its step.
-            x = sched.step(eps, int(t), x, generator=generator).prev_sample
+            x = sched.step(eps, int(t), x, generator=generator)
         return x
 
 

@@ -61,7 +61,8 @@ class FreeViewEnv:
         self._rs = TaskEnv(self.task, mesh_max_faces)
         self._rs.reset()
         self.scene = Scene(self._rs)
-        self.renderer = RgbdRenderer(self.scene.model, self.width, self.height, render)
+        self._render_settings = render
+        self._renderer: RgbdRenderer | None = None
         self._substeps = int(round(self._rs.control_timestep / self._rs.model_timestep))
         self._arm_qpos_adr = self.scene.arm_qpos_adr
         self._init_qpos = self.scene.data.qpos[self._arm_qpos_adr].copy()
@@ -80,6 +81,16 @@ class FreeViewEnv:
             raise UnknownNameError("view space", view_space, self.view_spaces, f"for task {self.task.name}")
         vs.validate(self.task.workspace, self.width, self.height)
         return vs
+
+    @property
+    def renderer(self) -> RgbdRenderer:
+        # Made on first use: its GL context uploads every texture and mesh (1-2 s on a CPU
+        # rasteriser), which an env that never renders (images=False: experts, checks, the
+        # generator's probe) need not pay. It sets only visual fields of the model, so physics
+        # is the same bits either way.
+        if self._renderer is None:
+            self._renderer = RgbdRenderer(self.scene.model, self.width, self.height, self._render_settings)
+        return self._renderer
 
     @property
     def max_steps(self) -> int:
@@ -180,7 +191,8 @@ class FreeViewEnv:
         return self.renderer.render_segmentation(self.scene.data, self.scene.camera_id)
 
     def close(self) -> None:
-        self.renderer.close()
+        if self._renderer is not None:
+            self._renderer.close()
         self._rs.close()
 
     def __enter__(self) -> FreeViewEnv:

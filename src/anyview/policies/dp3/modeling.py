@@ -131,14 +131,7 @@ class PointEncoder(nn.Module):
 class SampleDiffusionObjective(DiffusionObjective):
     """DP's DDPM/DDIM objective with the network predicting the clean sample x0 (DP3's choice)."""
 
-    def __init__(self, num_train_timesteps: int, num_inference_steps: int, sampler: str = "ddim") -> None:
-        super().__init__(num_train_timesteps, num_inference_steps, sampler)
-        from diffusers import DDIMScheduler, DDPMScheduler  # lazily, as in the parent
-
-        # Same schedules as the parent's, only the prediction type differs.
-        self.train_scheduler = DDPMScheduler.from_config(self.train_scheduler.config, prediction_type="sample")
-        cls = DDIMScheduler if sampler == "ddim" else DDPMScheduler
-        self.sample_scheduler = cls.from_config(self.sample_scheduler.config, prediction_type="sample")
+    prediction_type = "sample"  # the parent's schedules, only what the network predicts differs
 
     def loss(self, net_fn: NetFn, x0: Tensor, generator: torch.Generator | None = None) -> Tensor:
         noise = randn(tuple(x0.shape), generator, x0.device)
