@@ -12,8 +12,9 @@ proves actions, chunking, normalisation and the controller. Rung 1 trains DP fro
 the task's ``fixed`` view space (one camera); rung 2 trains DP and then Cal. DP's stage 2 from
 that DP on the ``default`` (free-view) space, and evaluates Cal. DP again with calibration
 noise (if it uses the calibration, noise must cost it success). Every rung evaluates on
-``--eval-episodes`` episodes from seed 100000 in the store's view space, and runs the offline
-probes (benchmarks/probes.py).
+``--eval-episodes`` episodes in the store's view space, from seed 100000 (the development
+seeds, ``--split dev``) or from seed 200000 (the test seeds, ``--split test``: run once a
+recipe is chosen; folders ``test_eval*``), and runs the offline probes (benchmarks/probes.py).
 
 Everything lands in ``--out/<task>/`` (stores, runs, evals); a rerun skips what is finished and
 resumes an interrupted training. ``--publish`` copies each run's eval_info.json, probes.json,
@@ -92,10 +93,14 @@ def train(run: Path, policy: str, data: Path, steps: int, overrides: list[str], 
     _add_time(run, "train_s", anyview(*args, *overrides, log=log))
 
 
-def evaluate(run: Path, task: str, name: str, episodes: int, log: Path, extra: list[str] = ()) -> dict:
+# The development seeds choose a recipe; the test seeds, evaluated once after the choice, report it.
+SPLIT_SEEDS = {"dev": 100_000, "test": 200_000}
+
+
+def evaluate(run: Path, task: str, name: str, episodes: int, log: Path, extra: list[str] = (), seed: int = 100_000) -> dict:
     ev = run / name
     if not (ev / "eval_info.json").exists():
-        dt = anyview("eval", "--checkpoint", str(run), "--task", task, "--episodes", str(episodes), "--seed", "100000",
+        dt = anyview("eval", "--checkpoint", str(run), "--task", task, "--episodes", str(episodes), "--seed", str(seed),
                      "--workers", "2", "--videos", "4", "--out", str(ev), *extra, log=log)  # fmt: skip
         _add_time(run, f"{name}_s", dt)
     return json.loads((ev / "eval_info.json").read_text())
@@ -153,7 +158,10 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=6400, help="training steps (stage 1 / the only stage; default: 6400); "
                     "the cpu preset's 90 epochs end a run earlier on a small store (200 fixed-camera episodes: 5,760)")
     ap.add_argument("--stage2-steps", type=int, default=1920, help="Cal. DP stage-2 steps (default: 1920)")
-    ap.add_argument("--eval-episodes", type=int, default=50, help="closed-loop episodes from seed 100000 (default: 50)")
+    ap.add_argument("--eval-episodes", type=int, default=50, help="closed-loop episodes per evaluation (default: 50)")
+    ap.add_argument("--split", choices=tuple(SPLIT_SEEDS), default="dev",
+                    help="dev: evaluate on the development seeds from 100000 (folders eval*), where recipes are chosen; "
+                    "test: on the test seeds from 200000 (folders test_eval*), once a recipe is chosen (default: dev)")
     ap.add_argument("--image-size", type=int, default=64, help="store image size (default: 64)")
     ap.add_argument("--calib-noise", type=float, default=0.1, help="rung 2: Cal. DP's extra evaluation with this noise (default: 0.1)")
     ap.add_argument("--methods", default="dp,cal_dp",
@@ -203,7 +211,10 @@ def main(argv=None) -> None:
             jobs.append((pm, "pm_dp", with_noise))
     rows = []
     for run, method, evals in jobs:
-        infos = {name: evaluate(run, a.task, name, a.eval_episodes, log, extra) for name, extra in evals}
+        if a.split == "test":
+            evals = [("test_" + name, extra) for name, extra in evals]
+        seed = SPLIT_SEEDS[a.split]
+        infos = {name: evaluate(run, a.task, name, a.eval_episodes, log, extra, seed) for name, extra in evals}
         pr = probes(run, log)
         steps = trained_steps(run, method, a.stage2_steps if method == "cal_dp" else a.steps)
         for name, info in infos.items():

@@ -336,3 +336,45 @@ def test_dp3_aux_head_predicts_the_objects_in_the_base_frame(small_store):
     assert losses[-1] < 0.5 * losses[0]
     with pytest.raises(BadConfigError, match="aux_object_frame"):
         make_policy(PolicyConfig(**small, aux_object_weight=1.0, aux_object_frame="world"), ds.normalizer)
+
+
+def test_ladder_evaluates_the_development_or_the_test_seeds(tmp_path, monkeypatch):
+    """benchmarks/ladder.py --split: dev evaluates from seed 100000 into eval/, test from 200000
+    into test_eval/ (the test seeds, once a recipe is chosen); both publish their rows."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("ladder_cli", Path(__file__).parents[1] / "benchmarks" / "ladder.py")
+    ladder = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ladder)
+    commands = []
+
+    def fake_anyview(*args, log):  # records the command and leaves what the real one would
+        commands.append(args)
+        if args[0] == "train":
+            out = Path(args[args.index("--out") + 1])
+            (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+            (out / "checkpoints" / "last.pt").write_bytes(b"")
+        elif args[0] == "eval":
+            out, seed = Path(args[args.index("--out") + 1]), int(args[args.index("--seed") + 1])
+            out.mkdir(parents=True)
+            per = [{"seed": seed + i, "success": True} for i in range(2)]
+            agg = {"pc_success": 100.0, "n_episodes": 2, "ci95_low": 34.2, "ci95_high": 100.0}
+            (out / "eval_info.json").write_text(json.dumps({"aggregated": agg, "per_episode": per}))
+        return 1.0
+
+    monkeypatch.setattr(ladder, "anyview", fake_anyview)
+    monkeypatch.setattr(ladder, "store", lambda out, task, *a: out / f"{task}.zarr")
+    monkeypatch.setattr(ladder, "probes", lambda run, log: {})
+    common = ["--task", "lift_cube", "--rung", "0", "--eval-episodes", "2", "--out", str(tmp_path / "o"),
+              "--publish", str(tmp_path / "pub")]  # fmt: skip
+    ladder.main(common)
+    ladder.main([*common, "--split", "test"])
+    evals = [c for c in commands if c[0] == "eval"]
+    assert [c[c.index("--seed") + 1] for c in evals] == ["100000", "200000"]
+    assert [Path(c[c.index("--out") + 1]).name for c in evals] == ["eval", "test_eval"]
+    assert sum(c[0] == "train" for c in commands) == 1  # the second call reuses the trained run
+    rows = json.loads((tmp_path / "pub" / "lift_cube" / "ladder.json").read_text())
+    assert [(r["eval"], r["seeds"]) for r in rows] == [("eval", [100000, 100001]), ("test_eval", [200000, 200001])]
+    assert (tmp_path / "pub" / "lift_cube" / "rung0_dp_privileged" / "test_eval" / "eval_info.json").exists()
