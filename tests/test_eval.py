@@ -179,3 +179,44 @@ def test_plan_is_drawn_where_it_projects():
     u, v = 50 * 0.1 + 31.5, 31.5  # projected pixel (64-px image)
     ys, xs = np.nonzero(img.sum(-1))
     assert abs(xs.mean() - (u * 4 + 1.5)) < 1.5 and abs(ys.mean() - (v * 4 + 1.5)) < 1.5
+
+
+def test_subgoals_reached_at_any_step_are_recorded_and_rated():
+    """run_episode keeps each subgoal a task reports as reached once it held at any step (a grasp
+    may be let go again); subgoal_rates gives the percentage of episodes per subgoal."""
+    from anyview.evaluation.rollout import EpisodeSpec, run_episode, subgoal_rates
+
+    class Env:  # 3 steps: "lifted" holds at step 2 only, "placed" never
+        height = 8
+
+        class task:
+            class workspace:
+                lo, hi = (0.3, -0.3, 0.0), (0.7, 0.3, 0.3)
+
+        def reset(self, seed, camera=None, object_spread=1.0):
+            self.t = 0
+            return self.obs(), {}
+
+        def obs(self):
+            return {"state": np.zeros(9, np.float32), "calib": np.array([0, 0, 1.5, 0, 1, 0, 0], np.float32),
+                    "intrinsics": np.array([8, 8, 3.5, 3.5], np.float32)}  # fmt: skip
+
+        def step(self, action):
+            self.t += 1
+            info = {"success": False, "failure": False, "subgoals": {"lifted": self.t == 2, "placed": False}}
+            return self.obs(), 0.0, False, self.t == 3, info
+
+    class Agent:
+        plan = None
+
+        def reset(self, seed, env):
+            pass
+
+        def act(self, obs):
+            return np.zeros(9)
+
+    rows = [run_episode(Env(), Agent(), EpisodeSpec(i, i))["row"] for i in range(2)]
+    assert [r["subgoals"] for r in rows] == [{"lifted": True, "placed": False}] * 2
+    rows[1]["subgoals"]["lifted"] = False
+    assert subgoal_rates(rows) == {"lifted": 50.0, "placed": 0.0}
+    assert subgoal_rates([{"success": True}]) == {}  # a task without subgoals

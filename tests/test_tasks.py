@@ -17,18 +17,22 @@ def env(request):
 
 
 def run(env, seed, policy):
+    """The last step's info, with "reached": each subgoal, held at any step."""
     obs, info = env.reset(seed)
-    done = False
+    done, reached = False, {}
     while not done:
         obs, _, term, trunc, info = env.step(policy(obs))
         done = term or trunc
-    return info
+        for name, held in info["subgoals"].items():
+            reached[name] = reached.get(name, False) or held
+    return {**info, "reached": reached}
 
 
 def test_expert_succeeds(env):
     for seed in (0, 1):
         info = run(env, seed, lambda obs: env.expert.act(obs))
         assert info["success"], f"{env.task.name}: expert failed on seed {seed} after {info['t']} steps"
+        assert all(info["reached"].values()), (env.task.name, info["reached"])  # a success passes every milestone
 
 
 def test_doing_nothing_fails(env):
@@ -36,6 +40,7 @@ def test_doing_nothing_fails(env):
     hold = obs["state"].astype(np.float64)
     info = run(env, 7, lambda obs: hold)
     assert not info["success"]
+    assert not any(info["reached"].values()), (env.task.name, info["reached"])  # and reaches none
 
 
 def test_default_view_space_frames_the_task(env):

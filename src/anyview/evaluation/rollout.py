@@ -54,6 +54,7 @@ def run_episode(env, agent, spec: EpisodeSpec, camera=None, record: bool = False
     frames: list[dict] = []
     done, steps = False, 0
     info = {"success": False, "failure": False}
+    reached: dict[str, bool] = {}  # each subgoal: held at any step of the episode
     while not done:
         action = agent.act(obs)
         if record:
@@ -62,6 +63,8 @@ def run_episode(env, agent, spec: EpisodeSpec, camera=None, record: bool = False
                 "extrinsics": obs["extrinsics"], "intrinsics": obs["intrinsics"],
             })  # fmt: skip
         obs, _, term, trunc, info = env.step(action)
+        for name, held in info.get("subgoals", {}).items():
+            reached[name] = reached.get(name, False) or bool(held)
         steps += 1
         done = term or trunc
     if record:
@@ -70,6 +73,8 @@ def run_episode(env, agent, spec: EpisodeSpec, camera=None, record: bool = False
     row = {**asdict(spec), "success": bool(info["success"]), "failure": bool(info["failure"]), "steps": steps,
            "final_state": [round(float(x), 6) for x in obs["state"]]}  # fmt: skip
     row["object_spread"] = float(row["object_spread"])
+    if reached:
+        row["subgoals"] = reached
     row["camera"] = _placement(env, obs)
     if hasattr(agent, "episode_extras"):
         row.update(agent.episode_extras())
@@ -82,6 +87,12 @@ def _placement(env, obs: dict) -> dict[str, float]:
     centre = (np.asarray(ws.lo, np.float64) + np.asarray(ws.hi, np.float64)) / 2.0
     p = geo.camera_placement(obs["calib"], obs["intrinsics"], env.height, centre)
     return {k: round(v, 4) for k, v in p.items()}
+
+
+def subgoal_rates(per_episode: list[dict]) -> dict[str, float]:
+    """Per subgoal, the percentage of episodes that reached it (tasks without subgoals: {})."""
+    names = [n for n in (per_episode[0].get("subgoals", {}) if per_episode else {})]
+    return {n: 100.0 * sum(bool(r["subgoals"][n]) for r in per_episode) / len(per_episode) for n in names}
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:

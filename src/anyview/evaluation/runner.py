@@ -24,7 +24,15 @@ from tqdm import tqdm
 
 import anyview
 from anyview.errors import BadConfigError, UnknownNameError
-from anyview.evaluation.rollout import PROTOCOLS, EpisodeSpec, episode_specs, fixed_views, run_episode, wilson_interval
+from anyview.evaluation.rollout import (
+    PROTOCOLS,
+    EpisodeSpec,
+    episode_specs,
+    fixed_views,
+    run_episode,
+    subgoal_rates,
+    wilson_interval,
+)
 
 REFERENCE_AGENTS = ("expert", "random")
 
@@ -367,6 +375,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
             "ci95_high": 100.0 * hi,
             "eval_s": eval_s,
             "episodes_per_min": 60.0 * n / max(eval_s, 1e-9),
+            # How far the episodes got on a long task (Task.subgoals; {} for a task without them).
+            "subgoal_pc": subgoal_rates(per_episode),
         },
         "run": {"workers": cfg.workers},
         "videos": videos,

@@ -132,7 +132,8 @@ class FreeViewEnv:
         success = self.task.success(self.scene)
         failure = (not success) and (self._failed_in_substep or self.task.failure(self.scene))
         truncated = self.t >= self.task.max_steps and not (success or failure)
-        info = {"seed": self.seed, "success": success, "failure": failure, "t": self.t}
+        info = {"seed": self.seed, "success": success, "failure": failure, "t": self.t,
+                "subgoals": self.task.subgoals(self.scene)}  # fmt: skip
         return self.observe(), float(success), success or failure, truncated, info
 
     def simulate(self, action: np.ndarray) -> None:

@@ -75,6 +75,12 @@ class Task(abc.ABC):
         """An unrecoverable mistake that ends the episode (e.g. touching a wall)."""
         return False
 
+    def subgoals(self, scene: Scene) -> dict[str, bool]:
+        """The milestones of a long task that hold now, by name (none by default). The
+        evaluation records which ones an episode reached at any step, so a task every policy
+        fails still says how far each got (e.g. two of three fruits sorted)."""
+        return {}
+
     @abc.abstractmethod
     def key_points(self, scene: Scene) -> dict[str, KeyPoint]:
         """Centres of the task objects, for framing checks and calibration tests."""

@@ -118,6 +118,9 @@ class ClassifyFruits(Task):
         dx, dy = abs(p[0] - BIN_X), abs(p[1] - BIN_YS[name])
         return bool(dx < BIN_INNER and dy < BIN_INNER and p[2] < TABLE_TOP_Z + 2 * BIN_WALL[1])
 
+    def subgoals(self, scene: Scene) -> dict[str, bool]:
+        return {f"{n}_in_its_box": self.in_its_box(scene, n) for n in self.fruits}
+
     def success(self, scene: Scene) -> bool:
         if not all(self.in_its_box(scene, n) for n in self.fruits):
             return False

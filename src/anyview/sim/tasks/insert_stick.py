@@ -112,6 +112,11 @@ class InsertStick(Task):
         c = scene.body_pos(FIXTURE_BODY)
         return np.array([c[0], c[1], TABLE_TOP_Z + BASE_T])
 
+    def subgoals(self, scene: Scene) -> dict[str, bool]:
+        # Lifted: 3 cm above where it rests on the table (a grasp that holds); then in the slot.
+        lifted = bool(self.stick_pos(scene)[2] > TABLE_TOP_Z + STICK_HALF[2] + 0.03)
+        return {"stick_lifted": lifted, "stick_in_slot": self.stick_in_slot(scene)}
+
     def stick_in_slot(self, scene: Scene) -> bool:
         pose = scene.body_pose(self.stick.root_body)
         rel = pose[:3, 3] - self.slot_centre(scene)
