@@ -95,6 +95,13 @@ class StrikeBall(Task):
         rho, phi = rng.uniform(*BALL_RHO), rng.uniform(*BALL_PHI)
         xy = HOLE_C + rho * np.array([np.cos(phi), np.sin(phi)])
         scene.set_free_body(self.ball.joints[0], np.array([*xy, PLATFORM_TOP + BALL_R]))
+        self._ball_start = xy  # where subgoals measure the strike from
+
+    def subgoals(self, scene: Scene) -> dict[str, bool]:
+        # Struck: rolled 3 cm from where it was placed; then over the hole (falling in or not).
+        p = self.ball_pos(scene)
+        struck = bool(np.linalg.norm(p[:2] - self._ball_start) > 0.03)
+        return {"ball_struck": struck, "ball_over_the_hole": self.in_hole(p)}
 
     def ball_pos(self, scene: Scene) -> np.ndarray:
         return scene.body_pos(self.ball.root_body)
