@@ -97,7 +97,7 @@ def train(run: Path, policy: str, data: Path, steps: int, overrides: list[str], 
 SPLIT_SEEDS = {"dev": 100_000, "test": 200_000}
 
 
-def evaluate(run: Path, task: str, name: str, episodes: int, log: Path, extra: list[str] = (), seed: int = 100_000) -> dict:
+def evaluate(run: Path, task: str, name: str, episodes: int, log: Path, extra: list[str] = (), seed: int = SPLIT_SEEDS["dev"]) -> dict:
     ev = run / name
     if not (ev / "eval_info.json").exists():
         dt = anyview("eval", "--checkpoint", str(run), "--task", task, "--episodes", str(episodes), "--seed", str(seed),

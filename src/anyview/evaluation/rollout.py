@@ -91,7 +91,7 @@ def _placement(env, obs: dict) -> dict[str, float]:
 
 def subgoal_rates(per_episode: list[dict]) -> dict[str, float]:
     """Per subgoal, the percentage of episodes that reached it (tasks without subgoals: {})."""
-    names = [n for n in (per_episode[0].get("subgoals", {}) if per_episode else {})]
+    names = list(per_episode[0].get("subgoals", {})) if per_episode else []
     return {n: 100.0 * sum(bool(r["subgoals"][n]) for r in per_episode) / len(per_episode) for n in names}
 
 

@@ -35,11 +35,12 @@ def squaredcos_betas(num_train_timesteps: int) -> Tensor:
     return torch.tensor(betas, dtype=torch.float32)
 
 
-def _randn_like_step(shape: torch.Size, generator: torch.Generator | None, device: torch.device, dtype) -> Tensor:
-    # A CPU generator draws on the CPU and the noise moves to the sample's device (diffusers'
-    # randn_tensor), so a seeded CPU generator fixes a GPU run's noise too.
-    rand_device = "cpu" if generator is not None and generator.device.type == "cpu" else device
-    return torch.randn(shape, generator=generator, device=rand_device, dtype=dtype).to(device)
+def randn(shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device, dtype=None) -> Tensor:
+    """Standard normal noise on ``device``, drawn on the generator's own device (diffusers'
+    randn_tensor does the same), so that a seeded CPU generator fixes a GPU run's noise too."""
+    if generator is None:
+        return torch.randn(shape, device=device, dtype=dtype)
+    return torch.randn(shape, generator=generator, device=generator.device, dtype=dtype).to(device)
 
 
 class _Schedule:
@@ -48,9 +49,8 @@ class _Schedule:
             raise UnknownNameError("prediction type", prediction_type, PREDICTION_TYPES)
         self.num_train_timesteps = int(num_train_timesteps)
         self.prediction_type = prediction_type
-        self.betas = squaredcos_betas(self.num_train_timesteps)
-        self.alphas = 1.0 - self.betas
-        self.alphas_cumprod = torch.cumprod(self.alphas, dim=0)
+        self.alphas_cumprod = torch.cumprod(1.0 - squaredcos_betas(self.num_train_timesteps), dim=0)
+        self.one = torch.tensor(1.0)  # alpha-bar before the first step
         self.num_inference_steps: int | None = None
         self.timesteps = torch.from_numpy(np.arange(0, self.num_train_timesteps)[::-1].copy().astype(np.int64))
 
@@ -89,9 +89,8 @@ class DDPMSchedule(_Schedule):
         """x_{t-1} from x_t and the network's output at step ``t``."""
         t = int(t)
         prev_t = self._previous(t)
-        one = torch.tensor(1.0)
         alpha_prod_t = self.alphas_cumprod[t]
-        alpha_prod_t_prev = self.alphas_cumprod[prev_t] if prev_t >= 0 else one
+        alpha_prod_t_prev = self.alphas_cumprod[prev_t] if prev_t >= 0 else self.one
         beta_prod_t = 1 - alpha_prod_t
         beta_prod_t_prev = 1 - alpha_prod_t_prev
         current_alpha_t = alpha_prod_t / alpha_prod_t_prev
@@ -102,7 +101,7 @@ class DDPMSchedule(_Schedule):
         prev = x0_coeff * x0 + sample_coeff * sample
         variance_term: Tensor | int = 0  # added even when 0, as diffusers does (-0.0 + 0 is +0.0)
         if t > 0:
-            noise = _randn_like_step(model_output.shape, generator, model_output.device, model_output.dtype)
+            noise = randn(tuple(model_output.shape), generator, model_output.device, model_output.dtype)
             # The posterior variance, recomputed as diffusers does (1 - abar_t/abar_prev, not current_beta_t).
             beta_t = 1 - alpha_prod_t / alpha_prod_t_prev
             variance = torch.clamp((1 - alpha_prod_t_prev) / (1 - alpha_prod_t) * beta_t, min=1e-20)
@@ -120,7 +119,7 @@ class DDIMSchedule(_Schedule):
         t = int(t)
         prev_t = t - self.num_train_timesteps // self.num_inference_steps
         alpha_prod_t = self.alphas_cumprod[t]
-        alpha_prod_t_prev = self.alphas_cumprod[prev_t] if prev_t >= 0 else torch.tensor(1.0)
+        alpha_prod_t_prev = self.alphas_cumprod[prev_t] if prev_t >= 0 else self.one
         beta_prod_t = 1 - alpha_prod_t
         if self.prediction_type == "epsilon":
             x0 = (sample - beta_prod_t**0.5 * model_output) / alpha_prod_t**0.5

@@ -15,7 +15,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from anyview.errors import UnknownNameError
-from anyview.nn.noise_schedules import DDIMSchedule, DDPMSchedule
+from anyview.nn.noise_schedules import DDIMSchedule, DDPMSchedule, randn
 
 NetFn = Callable[[Tensor, Tensor], Tensor]
 
@@ -23,13 +23,6 @@ SAMPLERS = ("ddim", "ddpm")
 # Flow times in [0, 1] would barely move the sinusoidal step embedding (its lowest frequency is 1),
 # so the network sees them on the same 0..1000 scale as diffusion steps.
 FLOW_TIME_SCALE = 1000.0
-
-
-def randn(shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device) -> Tensor:
-    # Draw on the generator's own device so that a CPU generator fixes the noise of a GPU run too.
-    if generator is None:
-        return torch.randn(shape, device=device)
-    return torch.randn(shape, generator=generator, device=generator.device).to(device)
 
 
 class DiffusionObjective:
