@@ -20,6 +20,7 @@ import numpy as np
 from anyview import geometry as geo
 from anyview.errors import BadConfigError, UnknownNameError
 from anyview.sim.camera import Camera, ViewSpace
+from anyview.sim.control import FastControl
 from anyview.sim.placement import CentredRng
 from anyview.sim.render import RenderSettings, RgbdRenderer
 from anyview.sim.scene import CONTROL_FREQ, Scene, TaskEnv
@@ -64,6 +65,9 @@ class FreeViewEnv:
         self._render_settings = render
         self._renderer: RgbdRenderer | None = None
         self._substeps = int(round(self._rs.control_timestep / self._rs.model_timestep))
+        # robosuite's controllers computed without their per-substep bookkeeping (the same bits,
+        # anyview.sim.control); its own path where the configuration is not the one supported.
+        self._control = FastControl(self._rs) if FastControl.supports(self._rs) else None
         self._arm_qpos_adr = self.scene.arm_qpos_adr
         self._init_qpos = self.scene.data.qpos[self._arm_qpos_adr].copy()
         self.camera: Camera | None = None
@@ -140,11 +144,16 @@ class FreeViewEnv:
         """Physics of one 10 Hz control step (no observation, no checks)."""
         rs_action = self._to_robosuite(action)
         policy_step = True  # the controller takes a new goal on the first substep only
-        sim = self._rs.sim
+        sim, control = self._rs.sim, self._control
         watch = self.task.failure_every_substep
         for _ in range(self._substeps):
             sim.step1()
-            self._rs._pre_action(rs_action, policy_step)
+            if control is None:
+                self._rs._pre_action(rs_action, policy_step)
+            else:
+                if policy_step:
+                    control.set_goal(rs_action)
+                control.apply()
             sim.step2()
             policy_step = False
             if watch and not self._failed_in_substep:
