@@ -48,9 +48,26 @@ def test_a_store_whose_gripper_never_moves_falls_back_to_the_end_pose():
     np.testing.assert_array_equal(demo_targets(a, np.array([6]), "next_event"), demo_targets(a, np.array([6]), "end"))
 
 
+def test_an_axis_component_is_the_point_5_cm_along_that_tool_axis_at_its_components_frame():
+    from anyview import geometry as geo
+    from anyview.data.demo_targets import AXIS_M
+
+    a = actions(8, {3, 4, 5})
+    yaw = np.linspace(-1.0, 1.0, 8)  # the tool turns about z, a different angle every frame
+    a[:, 3:7] = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], 1)
+    got = demo_targets(a, np.array([8]), "next_event+next_event@x+end@y")
+    src = [3, 3, 3, 3, 6, 6, 6, 7]  # events at 3 (closes) and 6 (opens), then the end pose
+    np.testing.assert_array_equal(got[:, 0:3], a[src, :3])
+    x_axis = np.stack([np.cos(yaw), np.sin(yaw), 0 * yaw], 1)[src]
+    np.testing.assert_allclose(got[:, 3:6], a[src, :3] + AXIS_M * x_axis, atol=1e-6)
+    np.testing.assert_allclose(got[:, 6:9] - a[[7] * 8, :3], AXIS_M * geo.quat_to_mat(a[7, 3:7])[:, 1][None].repeat(8, 0), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(got[:, 3:6] - got[:, 0:3], axis=1), AXIS_M, rtol=1e-6)
+
+
 def test_target_specs_are_checked():
     assert parse_spec("next_event+ahead16") == ["next_event", "ahead16"] and target_dim("end+ahead8+next_event") == 9
-    for bad in ("", "grasp", "next_event+", "ahead0", "end+end", "ahead-3"):
+    assert parse_spec("next_event+next_event@x") == ["next_event", "next_event@x"] and target_dim("ahead4@z") == 3
+    for bad in ("", "grasp", "next_event+", "ahead0", "end+end", "ahead-3", "next_event@w", "@x", "grasp@x", "end@x+end@x"):
         with pytest.raises(BadConfigError):
             parse_spec(bad)
 

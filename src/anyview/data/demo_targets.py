@@ -17,6 +17,13 @@ frame t of an episode:
 - ``end``: the episode's last commanded tool point.
 - ``ahead<N>`` (e.g. ``ahead16``): the commanded tool point N steps after t, clipped to the
   episode's last frame.
+- ``<component>@x`` (also ``@y``, ``@z``; e.g. ``next_event@x``): the point ``AXIS_M`` (5 cm)
+  along that axis of the commanded tool orientation (``data/action[:, 3:7]``, wxyz) at the same
+  frame as ``<component>``, from its tool point. A tool point says where to grasp; it does not say
+  how the gripper turns there, which an elongated object (insert_stick's stick) decides. Paired
+  with its component (``next_event+next_event@x``) the head must read the orientation too, and the
+  target is still a base-frame point, so it moves to the camera frame as every other one does. In
+  SPEC's action the tool frame's x axis is the fingers' opening axis.
 
 The gripper's open/closed threshold is the midpoint of the commanded opening's range over the
 whole store (so it is the same for every subset of its episodes, and for a store exported and
@@ -29,10 +36,13 @@ import re
 
 import numpy as np
 
+from anyview import geometry as geo
 from anyview.errors import BadConfigError
 
-COMPONENTS = ("next_event", "end", "ahead<N>")
+COMPONENTS = ("next_event", "end", "ahead<N>", "<component>@x|y|z")
 _AHEAD = re.compile(r"ahead([1-9][0-9]*)$")
+_AXES = {"x": 0, "y": 1, "z": 2}
+AXIS_M = 0.05  # metres along the tool axis: a 10 deg turn moves the point 9 mm, a grasp error's size
 MIN_GRIPPER_RANGE = 1e-3  # metres of commanded opening: below this, the gripper never moved
 
 
@@ -42,7 +52,8 @@ def parse_spec(spec: str) -> list[str]:
     if not parts or any(not p for p in parts):
         raise BadConfigError(f"policy.aux_demo_target {spec!r}: join components with '+', from {', '.join(COMPONENTS)}")
     for p in parts:
-        if p not in ("next_event", "end") and not _AHEAD.match(p):
+        base, at, axis = p.partition("@")
+        if (at and axis not in _AXES) or (base not in ("next_event", "end") and not _AHEAD.match(base)):
             raise BadConfigError(f"policy.aux_demo_target: unknown component {p!r}; choose from {', '.join(COMPONENTS)}")
     if len(set(parts)) != len(parts):
         raise BadConfigError(f"policy.aux_demo_target {spec!r} names a component twice")
@@ -77,6 +88,7 @@ def demo_targets(action: np.ndarray, episode_ends: np.ndarray, spec: str) -> np.
     parts = parse_spec(spec)
     action = np.asarray(action)
     pos = np.asarray(action[:, :3], np.float64)
+    rot = geo.quat_to_mat(action[:, 3:7]) if any("@" in p for p in parts) and len(action) else None
     ends = np.asarray(episode_ends, np.int64)
     starts = np.concatenate([[0], ends[:-1]]).astype(np.int64)
     closed = gripper_closed(action)
@@ -85,7 +97,8 @@ def demo_targets(action: np.ndarray, episode_ends: np.ndarray, spec: str) -> np.
         if e <= s:
             continue
         t = np.arange(s, e)
-        for j, part in enumerate(parts):
+        for j, spec_part in enumerate(parts):
+            part, _, axis = spec_part.partition("@")
             if part == "end":
                 src = np.full(len(t), e - 1)
             elif part == "next_event":
@@ -94,5 +107,6 @@ def demo_targets(action: np.ndarray, episode_ends: np.ndarray, spec: str) -> np.
                 src = np.append(events, e - 1)[np.searchsorted(events, t)]
             else:
                 src = np.minimum(t + int(_AHEAD.match(part).group(1)), e - 1)
-            out[s:e, 3 * j : 3 * j + 3] = pos[src]
+            point = pos[src] if not axis else pos[src] + AXIS_M * rot[src, :, _AXES[axis]]
+            out[s:e, 3 * j : 3 * j + 3] = point
     return out
