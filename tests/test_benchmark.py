@@ -315,3 +315,38 @@ def test_any_view_trains_once_per_training_space_and_tests_every_space():
     stores = {c.job.deps[0].deps[0].config["view_space"] for c in t.cells}
     assert stores == {"default", "wide"}
     assert sorted({c.job.config["view_space"] for c in t.cells}) == ["default", "paper", "wide", "y2"]
+
+
+def test_a_task_budget_resolves_to_the_epochs_and_steps_it_states(tmp_path, capsys):
+    """arrange_bottle's cpu budget (issue 36): the cpu_fast preset for its 90 epochs, the scale's
+    6,400-step cap lifted to 9,600 so the epochs bind; the other tasks keep the scale's recipe, a
+    calibration policy's stage 2 keeps its own steps, and the dry run lists every cell's command."""
+    from anyview.train import apply_overrides, load_preset
+    from anyview.train.loop import planned_steps
+
+    scale = SCALES["cpu"]
+    (budget,) = scale.task_budgets.values()
+    b = Builder(scale)
+    bottle, cube = b.method_run("pm_dp", "arrange_bottle"), b.method_run("pm_dp", "pick_cube")
+    assert bottle.config["preset"] == "cpu_fast" and cube.config["preset"] == "cpu"
+    resolved = apply_overrides(load_preset("cpu_fast"), bottle.config["overrides"])
+    assert resolved["epochs"] == budget.epochs == 90 and resolved["max_steps"] == 9600 and resolved["batch_size"] == 128
+    # 300 episodes of arrange_bottle, 10% held out: about 13,600 windows, 106 batches of 128 an epoch
+    assert planned_steps(13_600, resolved["batch_size"], resolved["epochs"], resolved["max_steps"]) == (106, 9_540)
+    assert planned_steps(13_600, 64, 90, 6400) == (212, 6400)  # the scale's recipe: 30 epochs
+    on_cube = apply_overrides(load_preset("cpu"), cube.config["overrides"])
+    assert on_cube["max_steps"] == 6400 and on_cube["batch_size"] == 64
+    # Cal. DP: its stage 1 (DP) has the budget, its stage 2 the method's own 2,000 steps.
+    cal = b.method_run("cal_dp", "arrange_bottle")
+    stage1 = cal.deps[1]
+    assert stage1.config["preset"] == "cpu_fast" and list(stage1.config["overrides"])[-2:] == ["max_steps=9600", "policy.aux_demo_frame=base"]
+    assert apply_overrides(load_preset("cpu_fast"), cal.config["overrides"])["max_steps"] == 2000
+    # the dry run prints the commands of every cell's jobs, the budget's among them
+    run_benchmark("table2", "cpu", tmp_path / "b", ["arrange_bottle", "pick_cube"], ["pm_dp"], dry_run=True)
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if " train " in ln]
+    assert len(lines) == 2
+    (long,) = [ln for ln in lines if "arrange_bottle" in ln]
+    assert "--preset cpu_fast" in long and "max_steps=9600" in long
+    assert all("--preset cpu " in ln and "max_steps=9600" not in ln for ln in lines if ln is not long)
+    with pytest.raises(Exception, match="batch size 128 is larger"):
+        planned_steps(100, 128, 90, None)

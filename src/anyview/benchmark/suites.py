@@ -54,6 +54,22 @@ CAL_BASE = {"cal_dp": "dp", "cal_fp": "fp", "cal_dp_lifted": "dp", "cal_dp_lifte
 
 
 @dataclass(frozen=True)
+class TaskBudget:
+    """A task's own training budget at one scale, where the scale's one recipe cannot serve it.
+
+    ``preset`` replaces the scale's for that task's trainings and ``overrides`` follow the scale's
+    own (so a cap here wins over the scale's cap); a method's own overrides come after both (a
+    calibration policy's stage-2 steps stay its own). ``epochs`` is what the budget is meant to
+    give, checked against the resolved configuration by the tests; ``why`` is the measurement
+    that asked for it."""
+
+    epochs: int
+    preset: str | None = None
+    overrides: tuple[str, ...] = ()
+    why: str = ""
+
+
+@dataclass(frozen=True)
 class Scale:
     name: str
     preset: str  # configs/<preset>.yaml
@@ -71,6 +87,10 @@ class Scale:
     # cheap episodes), from seeds disjoint from the policy store's and the evaluation's.
     estimator_episodes: int = 300
     estimator_seed: int = 1000
+    task_budgets: dict[str, TaskBudget] = field(default_factory=dict)
+
+    def budget(self, task: str) -> TaskBudget | None:
+        return self.task_budgets.get(task)
 
 
 BASE_AUX = "policy.aux_demo_frame=base"
@@ -106,6 +126,16 @@ SCALES = {
             "act": ("max_steps=1600",),
             "dp3": ("max_steps=1600",),
             "calib_est": ("epochs=30", "max_steps=3000", "policy.n_obs=1", "policy.n_obs_images=1"),
+        },
+        # The 6,400-step cap is 60 of pick_cube's epochs but 27 of arrange_bottle's 15,148 frames.
+        # There pm_dp with the demonstrations' head went from 72% to 88% on the test seeds with
+        # the presets' own 90 epochs (cpu_fast: batch 128, 9,540 steps, 41.5 min on 2 cores; chosen
+        # on the development seeds, docs/results/labels). plan_path's 90 epochs gave 34% against
+        # 26%, inside both intervals, so it keeps the scale's budget.
+        task_budgets={
+            "arrange_bottle": TaskBudget(
+                90, "cpu_fast", ("max_steps=9600",), "docs/results/labels#arrange_bottle-the-training-length-closes-the-gap"
+            ),
         },
     ),
     # The paper: 300 episodes per task (Table 2), 256 px, ResNet-18, 1,200 + 200 epochs.
@@ -219,13 +249,14 @@ class Builder:
         (its stage 1 is then the plain DP / FP run with ``overrides``, shared with that method),
         trained on ``stage1_data`` if given, else on ``data``."""
         s = self.scale
-        common = (*s.train_overrides, *overrides)
+        budget = s.budget(data.config["task"])
+        common = (*s.train_overrides, *(budget.overrides if budget else ()), *overrides)
         init: tuple[Job, ...] = ()
         policy, own = VARIANTS.get(method, (method, ()))
         if method in CAL_BASE and "policy.cal_mode=from_scratch" not in (*own, *stage2):
             init = (self.train(CAL_BASE[method], stage1_data or data, overrides),)
         ov = (*common, *own, *s.method_overrides.get(method, ()), *stage2)
-        cfg = {"policy": policy, "preset": s.preset, "overrides": list(ov)}
+        cfg = {"policy": policy, "preset": budget.preset if budget and budget.preset else s.preset, "overrides": list(ov)}
         run_args = (f"threads={self.threads}",) if self.threads else ()
         return make_job("train", f"{method}-{data.config['task']}", cfg, (data, *init), run_args=run_args)
 

@@ -218,6 +218,15 @@ def _tensorboard(path: Path):
     return SummaryWriter(log_dir=str(path))
 
 
+def planned_steps(samples: int, batch_size: int, epochs: int, max_steps: int | None) -> tuple[int, int]:
+    """(steps per epoch, total steps) of a training over ``samples`` windows: whole batches per
+    epoch, ``epochs`` of them, capped by ``max_steps``. The learning-rate schedule spans the total."""
+    steps_per_epoch = samples // batch_size
+    if steps_per_epoch == 0:
+        raise BadConfigError(f"batch size {batch_size} is larger than the dataset ({samples} samples)")
+    return steps_per_epoch, epochs * steps_per_epoch if max_steps is None else min(max_steps, epochs * steps_per_epoch)
+
+
 def train_stage(
     policy,
     ds: FreeViewDataset,
@@ -249,10 +258,7 @@ def train_stage(
     if cfg.last_every is not None and cfg.last_every < 1:
         raise BadConfigError(f"last_every must be >= 1 (or null: every log step), got {cfg.last_every}")
     opt = torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay, fused=True if cfg.fused_adamw else None)
-    steps_per_epoch = len(ds) // cfg.batch_size
-    if steps_per_epoch == 0:
-        raise BadConfigError(f"batch size {cfg.batch_size} is larger than the dataset ({len(ds)} samples)")
-    total = epochs * steps_per_epoch if cfg.max_steps is None else min(cfg.max_steps, epochs * steps_per_epoch)
+    steps_per_epoch, total = planned_steps(len(ds), cfg.batch_size, epochs, cfg.max_steps)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg.warmup_steps, total))
     model = _loss_module(policy, dev)  # under DDP its construction copies rank 0's weights to all
     ema = EMA(policy) if cfg.ema and main else None  # only rank 0 saves it, so only rank 0 keeps it
