@@ -22,8 +22,13 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error
 from scipy.spatial.transform import Rotation
+
+from anyview.sim import scene as _scene  # noqa: F401  (quiets robosuite's import-time warnings before its first import)
+
+# robosuite's own OSC math, imported after anyview.sim.scene: a first import of robosuite from
+# here would print its macro warnings on every CLI's stderr.
+from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error  # isort: skip
 
 
 class FastControl:
