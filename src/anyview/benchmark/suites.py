@@ -89,9 +89,6 @@ class Scale:
     estimator_seed: int = 1000
     task_budgets: dict[str, TaskBudget] = field(default_factory=dict)
 
-    def budget(self, task: str) -> TaskBudget | None:
-        return self.task_budgets.get(task)
-
 
 BASE_AUX = "policy.aux_demo_frame=base"
 
@@ -249,7 +246,7 @@ class Builder:
         (its stage 1 is then the plain DP / FP run with ``overrides``, shared with that method),
         trained on ``stage1_data`` if given, else on ``data``."""
         s = self.scale
-        budget = s.budget(data.config["task"])
+        budget = s.task_budgets.get(data.config["task"])
         common = (*s.train_overrides, *(budget.overrides if budget else ()), *overrides)
         init: tuple[Job, ...] = ()
         policy, own = VARIANTS.get(method, (method, ()))

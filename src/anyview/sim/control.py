@@ -42,16 +42,13 @@ class FastControl:
         arm = self.arm
         self.ref_site = sim.model.site_name2id(arm.ref_name)
         self.centre_site = sim.model.site_name2id(f"{arm.naming_prefix}{arm.part_name}_center")
-        self.arm_q, self.arm_v = np.asarray(arm.qpos_index), np.asarray(arm.qvel_index)
-        self.grip_q, self.grip_v = np.asarray(self.gripper.qpos_index), np.asarray(self.gripper.qvel_index)
         idx = robot._ref_actuators_indexes_dict
         self.arm_act, self.grip_act = np.asarray(idx["right"]), np.asarray(idx["right_gripper"])
         rng = sim.model.actuator_ctrlrange
         self.arm_lo, self.arm_hi = rng[self.arm_act, 0], rng[self.arm_act, 1]
         self.grip_lo, self.grip_hi = rng[self.grip_act, 0], rng[self.grip_act, 1]
         self.split = dict(robot.composite_controller._action_split_indexes)
-        self.action_dim = robot.action_dim
-        self.goal_pos = self.goal_ori = self.goal_qvel = None
+        self.goal_pos = self.goal_ori = None
 
     @staticmethod
     def supports(rs_env) -> bool:
@@ -82,9 +79,9 @@ class FastControl:
             # robosuite's first substep after a reset runs on that reading, not the state after
             # the task placed its objects and the env set the arm's start. Kept, for the same bits.
             self._stale = not parts["right"].new_update
+            # Index arrays instead of robosuite's lists: fancy indexing copies the same values.
+            self.q_idx, self.v_idx = np.asarray(parts["right"].qpos_index), np.asarray(parts["right"].qvel_index)
         self.arm, self.gripper = parts["right"], parts["right_gripper"]
-        # Index arrays instead of robosuite's lists: fancy indexing copies the same values.
-        self.q_idx, self.v_idx = np.asarray(self.arm.qpos_index), np.asarray(self.arm.qvel_index)
 
     def set_goal(self, action: np.ndarray) -> None:
         """A policy step's new targets: OSC.set_goal (absolute) and the gripper's scaled command."""
