@@ -133,6 +133,36 @@ def test_rgb_depth_match_mujoco_renderer(env):
     assert np.median(depth[0]) > np.median(depth[-1])
 
 
+def test_renderers_sharing_the_threads_gl_context_draw_the_same_pixels(env):
+    """Renderers share one EGL context per thread (a new context costs llvmpipe ~0.5 s): the same
+    colour, depth and segmentation as a renderer with a context of its own, drawn interleaved with
+    a renderer of another task and another size on the shared context."""
+    from anyview.sim.render import RenderSettings, RgbdRenderer
+
+    env.reset(seed=4)
+    other = FreeViewEnv("insert_stick", image_size=40, images=False)
+    other.reset(seed=1)
+    own = RgbdRenderer(env.scene.model, 96, 96, share_context=False)
+    shared = [RgbdRenderer(env.scene.model, 96, 96), RgbdRenderer(other.scene.model, 40, 40, RenderSettings(msaa_samples=4))]
+    assert shared[0]._gl is shared[1]._gl and own._gl is not shared[0]._gl
+    cam = env.scene.camera_id
+    try:
+        want = (*own.render(env.scene.data, cam), own.render_segmentation(env.scene.data, cam))
+        for _ in range(2):
+            shared[1].render(other.scene.data, other.scene.camera_id)
+            got = (*shared[0].render(env.scene.data, cam), shared[0].render_segmentation(env.scene.data, cam))
+            for a, b in zip(want, got):
+                np.testing.assert_array_equal(a, b)
+        shared[1].close()  # a user gone: the context stays, for the others and the next one
+        np.testing.assert_array_equal(shared[0].render(env.scene.data, cam)[0], want[0])
+        shared[1] = RgbdRenderer(other.scene.model, 40, 40)
+        assert shared[1]._gl is shared[0]._gl
+    finally:
+        for r in (own, *shared):
+            r.close()
+        other.close()
+
+
 def test_table_top_back_projects_to_its_height(env):
     obs, _ = env.reset(seed=11)
     seg = env.segmentation()

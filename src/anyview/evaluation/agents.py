@@ -344,6 +344,9 @@ class ExpertPolicy:
 
     def reset(self, env) -> None:
         self.env = env
+        # Planned now, from the start state: an agent may hold still for a few frames first
+        # (self-calibration) and the env plans only when asked.
+        env.expert  # noqa: B018
 
     def predict_action(self, obs: dict[str, torch.Tensor], generator=None) -> torch.Tensor:
         state = obs["state"][0, -1].cpu().numpy()

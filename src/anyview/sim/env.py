@@ -71,7 +71,8 @@ class FreeViewEnv:
         self._arm_qpos_adr = self.scene.arm_qpos_adr
         self._init_qpos = self.scene.data.qpos[self._arm_qpos_adr].copy()
         self.camera: Camera | None = None
-        self.expert = None
+        self._expert = None
+        self._expert_rng: np.random.Generator | None = None
         self.t = 0
         self._failed_in_substep = False
 
@@ -95,6 +96,17 @@ class FreeViewEnv:
         if self._renderer is None:
             self._renderer = RgbdRenderer(self.scene.model, self.width, self.height, self._render_settings)
         return self._renderer
+
+    @property
+    def expert(self):
+        """The task's scripted expert for this episode, planned from its start state."""
+        if self._expert is None:
+            if self._expert_rng is None:
+                return None  # no episode yet
+            if self.t != 0:
+                raise RuntimeError("the expert is planned from the episode's start: ask for env.expert before the first step")
+            self._expert = self.task.expert(self.scene, self._expert_rng)
+        return self._expert
 
     @property
     def max_steps(self) -> int:
@@ -123,7 +135,9 @@ class FreeViewEnv:
         s.forward()
         self.seed, self.t = int(seed), 0
         self._failed_in_substep = False
-        self.expert = self.task.expert(s, np.random.default_rng(scene_ss.spawn(1)[0]))
+        # The expert is planned from this start state when first asked for (before the first
+        # step): a policy's episode never asks, and planning is half the cost of a reset.
+        self._expert, self._expert_rng = None, np.random.default_rng(scene_ss.spawn(1)[0])
         return self.observe(), {"seed": self.seed, "success": False, "failure": False}
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:

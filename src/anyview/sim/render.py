@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import atexit
 import os
+import threading
 import weakref
 from dataclasses import dataclass
+from typing import ClassVar
 
 import mujoco
 import numpy as np
@@ -27,6 +29,42 @@ def _gl_context(width: int, height: int):
     else:
         from mujoco.glfw import GLContext
     return GLContext(width, height)
+
+
+class _SharedEglContext:
+    """One EGL context per thread, shared by every renderer made in that thread.
+
+    Each new EGL context costs Mesa's llvmpipe about 0.5 s of shader compilation before the first
+    frame (a new ``MjrContext`` takes ~0.85 s on a fresh context, ~0.3 s on one that has drawn
+    before), and a process that builds several environments one after another (a gallery of every
+    task, an evaluation per checkpoint, a test run) paid it for each. EGL here is surfaceless
+    (every renderer draws into its own ``MjrContext``'s offscreen framebuffer), so one context
+    serves them all; a context is current in one thread at a time, hence one per thread. It
+    outlives its renderers (the next one would pay the compilation again) and is freed at exit."""
+
+    _lock = threading.Lock()
+    _by_thread: ClassVar[dict[int, object]] = {}  # thread id -> mujoco.egl.GLContext
+
+    @classmethod
+    def acquire(cls):
+        with cls._lock:
+            gl = cls._by_thread.get(threading.get_ident())
+            if gl is None:
+                from mujoco.egl import GLContext
+
+                gl = cls._by_thread[threading.get_ident()] = GLContext(1, 1)
+            return gl
+
+    @classmethod
+    def free_all(cls) -> None:
+        with cls._lock:
+            for gl in cls._by_thread.values():
+                gl.free()
+            cls._by_thread.clear()
+
+
+def _is_egl() -> bool:
+    return os.environ.get("MUJOCO_GL", "glfw").lower() == "egl"
 
 
 @dataclass(frozen=True)
@@ -49,6 +87,7 @@ def _close_all() -> None:
     # GL contexts left to the interpreter's teardown raise from EGL; free them first.
     for r in list(_LIVE):
         r.close()
+    _SharedEglContext.free_all()
 
 
 def _track(renderer: RgbdRenderer) -> None:
@@ -64,7 +103,12 @@ def _track(renderer: RgbdRenderer) -> None:
 class RgbdRenderer:
     """Renders RGB + depth of one camera of ``model`` in a single pass."""
 
-    def __init__(self, model: mujoco.MjModel, width: int, height: int, settings: RenderSettings | None = None):
+    def __init__(
+        self, model: mujoco.MjModel, width: int, height: int, settings: RenderSettings | None = None, share_context: bool = True
+    ):
+        """``share_context``: draw on the thread's shared EGL context (the default; the same
+        pixels, see :class:`_SharedEglContext`) rather than one of the renderer's own. Other GL
+        backends always get their own (their contexts own a window or a fixed-size buffer)."""
         self.model = model
         self.width, self.height = int(width), int(height)
         self.settings = settings or RenderSettings()
@@ -75,7 +119,8 @@ class RgbdRenderer:
         model.vis.quality.offsamples = s.msaa_samples
         if s.shadows:  # robosuite's lights cast none by default
             model.light_castshadow[:] = 1
-        self._gl = _gl_context(self.width, self.height)
+        self._shared = share_context and _is_egl()
+        self._gl = _SharedEglContext.acquire() if self._shared else _gl_context(self.width, self.height)
         self._gl.make_current()
         self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
@@ -95,6 +140,9 @@ class RgbdRenderer:
 
     def _draw(self, data: mujoco.MjData, camera_id: int, segment: bool) -> None:
         self._gl.make_current()
+        # On a shared context another renderer's framebuffer may be bound: bind ours (the read
+        # in mjr_readPixels follows con.currentBuffer, the draw follows the binding).
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
         self._cam.fixedcamid = camera_id
         mujoco.mjv_updateScene(self.model, data, self._opt, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
         flags = self._scene.flags
@@ -142,7 +190,8 @@ class RgbdRenderer:
             self._ctx.free()
             self._ctx = None
         if getattr(self, "_gl", None) is not None:
-            self._gl.free()
+            if not self._shared:  # the shared one stays for the thread's next renderer
+                self._gl.free()
             self._gl = None
 
     def __del__(self) -> None:  # GL resources are not freed by the garbage collector
