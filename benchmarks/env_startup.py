@@ -9,6 +9,11 @@ Two things measured in one process, each against its baseline in the same run:
     against ``env.reset`` followed by ``env.expert`` (an expert's episode, and what every reset
     paid before the plan was made lazily).
 
+  - a worker pool: a 2-worker evaluation of the random policy (2 episodes of pick_cube), its
+    workers spawned (each imports torch, MuJoCo and robosuite; what they were before) against
+    forked from the forkserver (``anyview.worker_processes``), the server's first pool and a
+    later one.
+
 Both renderers draw the same pixels (tests/test_env.py checks it bit for bit). Writes JSON.
 
     python benchmarks/env_startup.py --out docs/results/speed/env_startup.json [--resets 20]
@@ -27,12 +32,39 @@ import numpy as np
 import anyview  # noqa: F401  (headless GL before mujoco)
 
 
+def _pools() -> dict:
+    """Seconds of a 2-worker, 2-episode evaluation: spawned workers, then the forkserver's first
+    pool (the server imports the evaluator) and a second one (the server is up)."""
+    import multiprocessing as mp
+    import tempfile
+
+    from anyview.evaluation import EvalConfig, evaluate, runner
+
+    def timed() -> float:
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as d:
+            evaluate(EvalConfig("random", "pick_cube", episodes=2, workers=2), Path(d), progress=False)
+        return time.perf_counter() - t0
+
+    chosen = runner.worker_context
+    runner.worker_context = lambda preload: mp.get_context("spawn")
+    try:
+        spawn_s = timed()
+    finally:
+        runner.worker_context = chosen
+    first_s, later_s = timed(), timed()
+    print(f"2-worker evaluation: spawn {spawn_s:.1f} s, forkserver {first_s:.1f} s (first pool), {later_s:.1f} s (later)")
+    return {"spawn_s": spawn_s, "forkserver_first_s": first_s, "forkserver_later_s": later_s,
+            "speedup_first": spawn_s / first_s, "speedup_later": spawn_s / later_s}  # fmt: skip
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="JSON file to write")
     p.add_argument("--tasks", nargs="+", default=None, help="tasks to build (default: all)")
     p.add_argument("--image-size", type=int, default=64, help="renderer size in pixels")
     p.add_argument("--resets", type=int, default=20, help="resets timed per task and way")
+    p.add_argument("--no-pools", dest="pools", action="store_false", help="skip the worker-pool timing")
     args = p.parse_args(argv)
 
     from anyview.sim.env import FreeViewEnv
@@ -79,6 +111,7 @@ def main(argv=None) -> dict:
               f" (x{row['renderer_speedup']:.2f}); reset {1000 * row['reset_s']:.0f} ms, with the expert"
               f" {1000 * row['reset_and_expert_s']:.0f} ms (x{row['reset_speedup']:.2f})")
     warm.close()
+    pools = _pools() if args.pools else None
     out = {
         "benchmark": "env_startup",
         "host": {"machine": platform.machine(), "processor": platform.processor(), "python": platform.python_version()},
@@ -88,6 +121,7 @@ def main(argv=None) -> dict:
         "total_renderer_own_context_s": sum(r["renderer_own_context_s"] for r in rows),
         "total_renderer_shared_context_s": sum(r["renderer_shared_context_s"] for r in rows),
         "all_same_pixels": all(r["same_pixels"] for r in rows),
+        "eval_pool": pools,
     }
     out["renderer_speedup_total"] = out["total_renderer_own_context_s"] / out["total_renderer_shared_context_s"]
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -96,5 +130,5 @@ def main(argv=None) -> dict:
     return out
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # (the guard also keeps spawned workers from running it)
     main()

@@ -38,8 +38,8 @@ def tiny(monkeypatch):
 def jobs_in_process(monkeypatch):
     """Each job's ``python -m anyview ...`` through anyview.cli.main in this process, its output
     into the job's log as before: the same commands, logs, markers and resumes without a fresh
-    interpreter per job. The subprocess itself (exit status, log, a killed attempt) is what
-    test_a_failing_job_stops_with_its_log and test_a_killed_attempt_keeps_its_time run for real."""
+    interpreter per job. The subprocess itself (exit status, log) is what
+    test_a_failing_job_stops_with_its_log runs for real."""
     from anyview.benchmark import jobs as J
 
     def run(argv, stdout, stderr=None, check=False, env=None):
@@ -192,8 +192,9 @@ def test_a_failing_job_stops_with_its_log(monkeypatch, tmp_path):
     assert status == {"generate": "done", "train": "failed"}
 
 
-def test_a_killed_attempt_keeps_its_time(tmp_path, monkeypatch):
-    """A job killed mid-run (marker left "running") is charged until its log last changed."""
+def test_a_killed_attempt_keeps_its_time(tmp_path, monkeypatch, jobs_in_process):
+    """A job killed mid-run (marker left "running") is charged until its log last changed (its
+    rerun in this process: the charge is the runner's bookkeeping, whatever runs the command)."""
     import os
     import time
 

@@ -19,7 +19,6 @@ positions (7 arm angles and 2 finger joints), which markerless self-calibration 
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
 import time
 from collections import deque
 from collections.abc import Iterator
@@ -35,6 +34,7 @@ from anyview.data.store import StoreWriter
 from anyview.errors import AnyviewError
 from anyview.sim.camera import Camera
 from anyview.sim.env import FreeViewEnv
+from anyview.worker_processes import adopt_environment, parent_environment, worker_context
 
 log = logging.getLogger("anyview.generate")
 JOINTS_DIM = 9  # data/joints: the Panda's 7 arm angles and 2 finger joints (Scene.joint_positions)
@@ -124,8 +124,10 @@ _ENV: FreeViewEnv | None = None
 _CANONICAL: Camera | None = None
 
 
-def _init_worker(task: str, image_size: int, view_space: str, canonical_view: bool = False) -> None:
+def _init_worker(task: str, image_size: int, view_space: str, canonical_view: bool = False, environ: dict | None = None) -> None:
     global _ENV, _CANONICAL
+    if environ is not None:  # a pool's worker: the parent's environment (anyview.worker_processes)
+        adopt_environment(environ)
     _ENV = FreeViewEnv(task, image_size=image_size, view_space=view_space)
     _CANONICAL = canonical_camera(_ENV) if canonical_view else None
 
@@ -146,8 +148,8 @@ def _episodes(
         while True:
             yield _work(seed)
             seed += stride
-    ctx = mp.get_context("spawn")  # fresh GL contexts; fork would share the parent's
-    with ctx.Pool(workers, initializer=_init_worker, initargs=init) as pool:
+    ctx = worker_context(["anyview.data.generate"])  # fresh GL contexts; fork would share the parent's
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(*init, parent_environment())) as pool:
         # A bounded window of seeds in flight, collected in seed order (Pool.imap would
         # drain an endless seed iterator into its queue).
         pending: deque = deque()

@@ -13,7 +13,6 @@ checks the loop itself) or ``random`` (random targets in the workspace: the floo
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +32,7 @@ from anyview.evaluation.rollout import (
     subgoal_rates,
     wilson_interval,
 )
+from anyview.worker_processes import adopt_environment, parent_environment, worker_context
 
 REFERENCE_AGENTS = ("expert", "random")
 
@@ -262,8 +262,11 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
 _W: dict = {}
 
 
-def _init_worker(cfg: EvalConfig, desc: dict, view_space: str) -> None:
+def _init_worker(cfg: EvalConfig, desc: dict, view_space: str, environ: dict | None = None) -> None:
     from anyview.sim.env import FreeViewEnv
+
+    if environ is not None:  # a pool's worker: the parent's environment (anyview.worker_processes)
+        adopt_environment(environ)
 
     torch.set_num_threads(1)  # the same arithmetic in every process, whatever the worker count
     env = FreeViewEnv(cfg.task, image_size=desc["image_size"], view_space=view_space)
@@ -292,8 +295,9 @@ def _results(cfg: EvalConfig, desc: dict, view_space: str, specs: list[EpisodeSp
                 _W["agent"].close()
             _W.clear()
         return
-    ctx = mp.get_context("spawn")  # fresh GL contexts per process
-    with ctx.Pool(min(cfg.workers, len(specs)), initializer=_init_worker, initargs=(cfg, desc, view_space)) as pool:
+    ctx = worker_context(["anyview.evaluation.runner"])  # fresh GL contexts per process, without importing torch in each
+    init = (cfg, desc, view_space, parent_environment())
+    with ctx.Pool(min(cfg.workers, len(specs)), initializer=_init_worker, initargs=init) as pool:
         yield from pool.imap_unordered(_run, specs)
 
 
