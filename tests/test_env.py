@@ -286,3 +286,30 @@ def test_view_space_that_cannot_see_the_workspace_is_rejected():
     ok = LiftCube().view_spaces()
     for vs in ok.values():
         vs.validate(ws)
+
+
+def test_a_renderer_made_in_another_thread_gets_that_threads_context(env):
+    """An EGL context is current in one thread at a time: a renderer made in another thread
+    draws on a context of that thread, and the same pixels."""
+    import threading
+
+    from anyview.sim.render import RgbdRenderer
+
+    env.reset(seed=2)
+    cam = env.scene.camera_id
+    here = RgbdRenderer(env.scene.model, 96, 96)
+    got = {}
+
+    def draw():
+        r = RgbdRenderer(env.scene.model, 96, 96)
+        got["gl"], got["rgb"] = r._gl, r.render(env.scene.data, cam)[0]
+        r.close()
+
+    try:
+        t = threading.Thread(target=draw)
+        t.start()
+        t.join()
+        assert got["gl"] is not here._gl
+        np.testing.assert_array_equal(got["rgb"], here.render(env.scene.data, cam)[0])
+    finally:
+        here.close()

@@ -43,22 +43,25 @@ class _SharedEglContext:
     outlives its renderers (the next one would pay the compilation again) and is freed at exit."""
 
     _lock = threading.Lock()
-    _by_thread: ClassVar[dict[int, object]] = {}  # thread id -> mujoco.egl.GLContext
+    # Keyed by the Thread object, held weakly: a finished thread's context goes with it, and a
+    # later thread that reuses its id gets a context of its own.
+    _by_thread: ClassVar[weakref.WeakKeyDictionary] = weakref.WeakKeyDictionary()
 
     @classmethod
     def acquire(cls):
         with cls._lock:
-            gl = cls._by_thread.get(threading.get_ident())
+            thread = threading.current_thread()
+            gl = cls._by_thread.get(thread)
             if gl is None:
                 from mujoco.egl import GLContext
 
-                gl = cls._by_thread[threading.get_ident()] = GLContext(1, 1)
+                gl = cls._by_thread[thread] = GLContext(1, 1)
             return gl
 
     @classmethod
     def free_all(cls) -> None:
         with cls._lock:
-            for gl in cls._by_thread.values():
+            for gl in list(cls._by_thread.values()):
                 gl.free()
             cls._by_thread.clear()
 
