@@ -38,7 +38,8 @@ def _pools() -> dict:
     import multiprocessing as mp
     import tempfile
 
-    from anyview.evaluation import EvalConfig, evaluate, runner
+    from anyview import worker_processes
+    from anyview.evaluation import EvalConfig, evaluate
 
     def timed() -> float:
         t0 = time.perf_counter()
@@ -46,12 +47,12 @@ def _pools() -> dict:
             evaluate(EvalConfig("random", "pick_cube", episodes=2, workers=2), Path(d), progress=False)
         return time.perf_counter() - t0
 
-    chosen = runner.worker_context
-    runner.worker_context = lambda preload: mp.get_context("spawn")
+    chosen = worker_processes.worker_context  # what worker_pool starts its pools with
+    worker_processes.worker_context = lambda preload: mp.get_context("spawn")
     try:
         spawn_s = timed()
     finally:
-        runner.worker_context = chosen
+        worker_processes.worker_context = chosen
     first_s, later_s = timed(), timed()
     print(f"2-worker evaluation: spawn {spawn_s:.1f} s, forkserver {first_s:.1f} s (first pool), {later_s:.1f} s (later)")
     return {"spawn_s": spawn_s, "forkserver_first_s": first_s, "forkserver_later_s": later_s,

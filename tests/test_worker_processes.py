@@ -4,7 +4,7 @@ each), yet with their own pool's environment, as spawned workers would have."""
 import multiprocessing as mp
 import os
 
-from anyview.worker_processes import adopt_environment, parent_environment, worker_context
+from anyview.worker_processes import worker_context, worker_pool
 
 
 def test_forkserver_workers_see_the_environment_of_their_own_pool(monkeypatch):
@@ -13,7 +13,7 @@ def test_forkserver_workers_see_the_environment_of_their_own_pool(monkeypatch):
         assert ctx.get_start_method() == "forkserver"
     for value in ("first", "second"):
         monkeypatch.setenv("ANYVIEW_WORKER_TEST", value)
-        with ctx.Pool(1, initializer=adopt_environment, initargs=(parent_environment(),)) as pool:
+        with worker_pool(["anyview.worker_processes"], 1) as pool:
             assert pool.apply(os.getenv, ("ANYVIEW_WORKER_TEST",)) == value
             pid = pool.apply(os.getpid)
         assert pid != os.getpid()

@@ -7,9 +7,10 @@ evaluation's episodes. ``forkserver`` forks workers from a server process that i
 and never rendered nor ran a torch operation (so no OpenMP pool is forked either); the server stays
 for the process's later pools. Where the platform has no forkserver, ``spawn``.
 
-The server starts with the environment of the first pool's moment; each worker sets its
-environment to the parent's of its own pool (:func:`adopt_environment`), so a variable changed in
-between reaches the workers as it would with ``spawn`` (modules the server imported have read theirs).
+The server starts with the environment of the first pool's moment; each worker of
+:func:`worker_pool` sets its environment to the parent's of its own pool before its initializer
+runs, so a variable changed in between reaches the workers as it would with ``spawn`` (modules the
+server imported have read theirs).
 """
 
 from __future__ import annotations
@@ -30,13 +31,15 @@ def worker_context(preload: list[str]):
     return ctx
 
 
-def parent_environment() -> dict[str, str]:
-    """The environment to hand a pool's workers (an argument of their initializer)."""
-    return dict(os.environ)
+def worker_pool(preload: list[str], processes: int, initializer=None, initargs: tuple = ()):
+    """A pool of ``processes`` simulator workers (:func:`worker_context`), each with this
+    process's environment of now, then ``initializer(*initargs)``."""
+    return worker_context(preload).Pool(processes, initializer=_start_worker, initargs=(dict(os.environ), initializer, initargs))
 
 
-def adopt_environment(env: dict[str, str]) -> None:
-    """In a worker: the parent's environment as it was when the pool started."""
-    if env != dict(os.environ):
+def _start_worker(environ: dict[str, str], initializer, initargs: tuple) -> None:
+    if environ != dict(os.environ):
         os.environ.clear()
-        os.environ.update(env)
+        os.environ.update(environ)
+    if initializer is not None:
+        initializer(*initargs)

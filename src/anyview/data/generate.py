@@ -34,7 +34,7 @@ from anyview.data.store import StoreWriter
 from anyview.errors import AnyviewError
 from anyview.sim.camera import Camera
 from anyview.sim.env import FreeViewEnv
-from anyview.worker_processes import adopt_environment, parent_environment, worker_context
+from anyview.worker_processes import worker_pool
 
 log = logging.getLogger("anyview.generate")
 JOINTS_DIM = 9  # data/joints: the Panda's 7 arm angles and 2 finger joints (Scene.joint_positions)
@@ -124,10 +124,8 @@ _ENV: FreeViewEnv | None = None
 _CANONICAL: Camera | None = None
 
 
-def _init_worker(task: str, image_size: int, view_space: str, canonical_view: bool = False, environ: dict | None = None) -> None:
+def _init_worker(task: str, image_size: int, view_space: str, canonical_view: bool = False) -> None:
     global _ENV, _CANONICAL
-    if environ is not None:  # a pool's worker: the parent's environment (anyview.worker_processes)
-        adopt_environment(environ)
     _ENV = FreeViewEnv(task, image_size=image_size, view_space=view_space)
     _CANONICAL = canonical_camera(_ENV) if canonical_view else None
 
@@ -148,8 +146,8 @@ def _episodes(
         while True:
             yield _work(seed)
             seed += stride
-    ctx = worker_context(["anyview.data.generate"])  # fresh GL contexts; fork would share the parent's
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(*init, parent_environment())) as pool:
+    # Fresh GL contexts (fork would share the parent's), without importing in each: anyview.worker_processes.
+    with worker_pool(["anyview.data.generate"], workers, _init_worker, init) as pool:
         # A bounded window of seeds in flight, collected in seed order (Pool.imap would
         # drain an endless seed iterator into its queue).
         pending: deque = deque()

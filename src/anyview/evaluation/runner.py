@@ -32,7 +32,7 @@ from anyview.evaluation.rollout import (
     subgoal_rates,
     wilson_interval,
 )
-from anyview.worker_processes import adopt_environment, parent_environment, worker_context
+from anyview.worker_processes import worker_pool
 
 REFERENCE_AGENTS = ("expert", "random")
 
@@ -262,11 +262,8 @@ def _validate(cfg: EvalConfig, desc: dict, seeds: list[int]) -> str:
 _W: dict = {}
 
 
-def _init_worker(cfg: EvalConfig, desc: dict, view_space: str, environ: dict | None = None) -> None:
+def _init_worker(cfg: EvalConfig, desc: dict, view_space: str) -> None:
     from anyview.sim.env import FreeViewEnv
-
-    if environ is not None:  # a pool's worker: the parent's environment (anyview.worker_processes)
-        adopt_environment(environ)
 
     torch.set_num_threads(1)  # the same arithmetic in every process, whatever the worker count
     env = FreeViewEnv(cfg.task, image_size=desc["image_size"], view_space=view_space)
@@ -295,9 +292,9 @@ def _results(cfg: EvalConfig, desc: dict, view_space: str, specs: list[EpisodeSp
                 _W["agent"].close()
             _W.clear()
         return
-    ctx = worker_context(["anyview.evaluation.runner"])  # fresh GL contexts per process, without importing torch in each
-    init = (cfg, desc, view_space, parent_environment())
-    with ctx.Pool(min(cfg.workers, len(specs)), initializer=_init_worker, initargs=init) as pool:
+    # Fresh GL contexts per process, without importing torch in each (anyview.worker_processes).
+    init = (cfg, desc, view_space)
+    with worker_pool(["anyview.evaluation.runner"], min(cfg.workers, len(specs)), _init_worker, init) as pool:
         yield from pool.imap_unordered(_run, specs)
 
 

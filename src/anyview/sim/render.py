@@ -18,10 +18,14 @@ import mujoco
 import numpy as np
 
 
+def _backend() -> str:
+    return os.environ.get("MUJOCO_GL", "glfw").lower()
+
+
 def _gl_context(width: int, height: int):
     # mujoco.GLContext is fixed when mujoco is first imported; if that happened before
     # anyview set MUJOCO_GL (a user imported mujoco first), pick the backend ourselves.
-    backend = os.environ.get("MUJOCO_GL", "glfw").lower()
+    backend = _backend()
     if backend == "egl":
         from mujoco.egl import GLContext
     elif backend == "osmesa":
@@ -64,10 +68,6 @@ class _SharedEglContext:
             for gl in list(cls._by_thread.values()):
                 gl.free()
             cls._by_thread.clear()
-
-
-def _is_egl() -> bool:
-    return os.environ.get("MUJOCO_GL", "glfw").lower() == "egl"
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ class RgbdRenderer:
         model.vis.quality.offsamples = s.msaa_samples
         if s.shadows:  # robosuite's lights cast none by default
             model.light_castshadow[:] = 1
-        self._shared = share_context and _is_egl()
+        self._shared = share_context and _backend() == "egl"
         self._gl = _SharedEglContext.acquire() if self._shared else _gl_context(self.width, self.height)
         self._gl.make_current()
         self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
