@@ -86,20 +86,30 @@ def resample_windows(x: Tensor, left: Tensor, top: Tensor, side: Tensor, size: i
 
 
 def workspace_view(
-    rgb: Tensor, xyz: Tensor, valid: Tensor, intrinsics: Tensor, calib: Tensor, lo: Tensor, hi: Tensor, margin: float = 1.1
+    rgb: Tensor,
+    xyz: Tensor,
+    valid: Tensor,
+    intrinsics: Tensor,
+    calib: Tensor,
+    lo: Tensor,
+    hi: Tensor,
+    margin: float = 1.1,
+    size: int | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Frames rgb [N, 3, H, W] with their point maps xyz [N, 3, H, W] and validity [N, 1, H, W]
     (:func:`anyview.nn.point_maps.point_map`, lifted at the source resolution) resampled to their
-    workspace windows at the same H x W: colour bilinear, points and validity nearest, so every
-    output point is a source pixel's exact point (re-lifting resampled depth along the output
-    pixels' rays would move points by up to half a source pixel's footprint)."""
+    workspace windows at ``size`` x ``size`` (unset: the frames' own H x W): colour bilinear,
+    points and validity nearest, so every output point is a source pixel's exact point
+    (re-lifting resampled depth along the output pixels' rays would move points by up to half a
+    source pixel's footprint)."""
     h, w = rgb.shape[-2:]
     if h != w:
         raise ValueError(f"the workspace view needs square frames, got {h}x{w}")
+    size = h if size is None else int(size)
     left, top, side = workspace_windows(intrinsics, calib, lo, hi, margin)
-    ok = resample_windows(valid.to(torch.float32), left, top, side, h, "nearest") > 0.5
+    ok = resample_windows(valid.to(torch.float32), left, top, side, size, "nearest") > 0.5
     return (
-        resample_windows(rgb, left, top, side, h, "bilinear"),
-        resample_windows(xyz, left, top, side, h, "nearest"),
+        resample_windows(rgb, left, top, side, size, "bilinear"),
+        resample_windows(xyz, left, top, side, size, "nearest"),
         ok,
     )

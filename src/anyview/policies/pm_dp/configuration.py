@@ -25,7 +25,13 @@ it is, as for the STN baselines), e.g. ``anyview train --policy pm_dp ... policy
   the square window around the workspace box's projection through the told calibration
   (:mod:`anyview.nn.workspace_view`), ``pm_view_margin`` (1.1) times the projection's longer side:
   every camera, near or far, wide lens or narrow, then shows the workspace at one place and about
-  one scale; ``camera`` keeps the camera's own framing.
+  one scale; ``top_down`` draws every frame's lifted points again from one orthographic camera
+  looking straight down on the workspace box (:mod:`anyview.nn.top_down_view`; each cell its
+  highest point, ``pm_view_fill`` (2) passes filling empty cells from their neighbours): every
+  camera, from the front or the side, low or steep, then shows the table from the same place,
+  with holes where it saw nothing; ``camera`` keeps the camera's own framing. ``pm_view_size``
+  (unset: the frame's own side) is the side of the workspace and top-down views in pixels, so a
+  larger frame (a 128 px store) can feed the network the same 64 px input with more detail in it.
 - ``pm_anchor`` (``none``): ``gripper`` asks the first keypoint to sit on the gripper as the
   frame shows it (an auxiliary loss, ``pm_anchor_weight`` 1.0, on its distance to the tool point
   mapped through the told calibration), and hands the network the other keypoints *relative to
@@ -51,10 +57,11 @@ from anyview.policies.base import PolicyConfig
 
 KEYPOINT_MODES = ("xyz", "xyz+uv")
 DEPTH_SOURCES = ("sensor", "plane")
-VIEWS = ("camera", "workspace")
+VIEWS = ("camera", "workspace", "top_down")
 ANCHORS = ("none", "gripper")
 PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, **POINT_MAP_DEFAULTS, "pm_depth": "sensor",
-                     "pm_view": "camera", "pm_view_margin": 1.1, "pm_anchor": "none", "pm_anchor_weight": 1.0}  # fmt: skip
+                     "pm_view": "camera", "pm_view_margin": 1.1, "pm_view_size": None, "pm_view_fill": 2,
+                     "pm_anchor": "none", "pm_anchor_weight": 1.0}  # fmt: skip
 ENCODERS = ("small_cnn", "resnet18_gn")
 
 
@@ -74,6 +81,8 @@ class PointMapSettings:
     plane_z: float = 0.0  # with depth == "plane"
     view: str = "camera"
     view_margin: float = 1.1
+    view_size: int | None = None  # None: the frame's own side
+    view_fill: int = 2
     anchor: str = "none"
     anchor_weight: float = 1.0
 
@@ -120,12 +129,24 @@ class PointMapSettings:
         margin = number(s["pm_view_margin"])
         if not margin >= 1.0:
             raise BadConfigError(f"policy.extra.pm_view_margin must be a number >= 1, got {s['pm_view_margin']!r}")
+        view_size = s["pm_view_size"]
+        if view_size is not None and (isinstance(view_size, bool) or not isinstance(view_size, int) or view_size < 8):
+            raise BadConfigError(f"policy.extra.pm_view_size must be unset or a whole number >= 8, got {view_size!r}")
+        if view_size is not None and s["pm_view"] == "camera":
+            raise BadConfigError("policy.extra.pm_view_size sizes the workspace and top_down views; pm_view is camera")
+        if view_size is not None and config.crop is not None and config.crop > view_size:
+            raise BadConfigError(f"crop {config.crop} is larger than policy.extra.pm_view_size={view_size}")
+        fill = s["pm_view_fill"]
+        if isinstance(fill, bool) or not isinstance(fill, int) or not 0 <= fill <= 8:
+            raise BadConfigError(f"policy.extra.pm_view_fill must be a whole number in 0..8, got {fill!r}")
         if s["pm_anchor"] not in ANCHORS:
             raise BadConfigError(f"policy.extra.pm_anchor must be one of {', '.join(ANCHORS)}, got {s['pm_anchor']!r}")
         anchor_weight = number(s["pm_anchor_weight"])
         if not anchor_weight >= 0:
             raise BadConfigError(f"policy.extra.pm_anchor_weight must be a number >= 0, got {s['pm_anchor_weight']!r}")
         if s["pm_anchor"] != "none" and (s["pm_relative"] or config.calib_noise > 0):
-            raise BadConfigError("policy.extra.pm_anchor=gripper excludes pm_relative and calib_noise (train with calib_error)")
+            raise BadConfigError(
+                "policy.extra.pm_anchor=gripper excludes pm_relative and calib_noise (train with calib_error)"
+            )
         return cls(s["pm_keypoints"], s["pm_relative"], lo, hi, clip, s["pm_depth"], plane_z, s["pm_view"], margin,
-                   s["pm_anchor"], anchor_weight)  # fmt: skip
+                   view_size, fill, s["pm_anchor"], anchor_weight)  # fmt: skip

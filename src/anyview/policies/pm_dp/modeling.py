@@ -49,6 +49,7 @@ from anyview.nn.encoders import (
     shift_intrinsics,
 )
 from anyview.nn.point_maps import expected_points, expected_uv, pool_point_map, scale_points_
+from anyview.nn.top_down_view import top_down_view
 from anyview.nn.workspace_view import workspace_view
 from anyview.policies.base import PolicyConfig
 from anyview.policies.dp.modeling import DiffusionPolicy
@@ -66,7 +67,9 @@ class PointMapKeypoints(nn.Module):
     """Feature map [N,C,h,w] + scaled point map [N,3,H,W] + validity [N,1,H,W] -> keypoints
     [N, K*3] (``xyz``) or [N, K*3 + 2K] (``xyz+uv``)."""
 
-    def __init__(self, in_channels: int, n_keypoints: int = N_KEYPOINTS, uv: bool = False, anchor: bool = False) -> None:
+    def __init__(
+        self, in_channels: int, n_keypoints: int = N_KEYPOINTS, uv: bool = False, anchor: bool = False
+    ) -> None:
         super().__init__()
         self.to_maps = nn.Conv2d(in_channels, n_keypoints, 1)
         self.uv = bool(uv)
@@ -114,7 +117,9 @@ class PointMapCNN(nn.Module):
 class PointMapResNet(nn.Module):
     """ResNet-18-GN on the 7-channel input: its average pool beside the keypoint head on its last map."""
 
-    def __init__(self, out_dim: int = 512, uv: bool = False, n_keypoints: int = N_KEYPOINTS, anchor: bool = False) -> None:
+    def __init__(
+        self, out_dim: int = 512, uv: bool = False, n_keypoints: int = N_KEYPOINTS, anchor: bool = False
+    ) -> None:
         super().__init__()
         self.out_dim = int(out_dim)
         r = ResNet18GN(IN_CHANNELS, out_dim)
@@ -142,6 +147,7 @@ class PointMapEncoder(nn.Module):
         self.clip = float(settings.clip)
         self.depth_source, self.plane_z = settings.depth, float(settings.plane_z)
         self.view, self.view_margin = settings.view, float(settings.view_margin)
+        self.view_size, self.view_fill = settings.view_size, int(settings.view_fill)
         self.out_dim: int = int(backbone.out_dim)
         self.register_buffer("box_lo", torch.tensor(settings.box_lo, dtype=torch.float32), persistent=False)
         self.register_buffer("box_hi", torch.tensor(settings.box_hi, dtype=torch.float32), persistent=False)
@@ -161,8 +167,8 @@ class PointMapEncoder(nn.Module):
         n, _, h, w = rgb.shape
         if self.depth_source == "plane":  # no sensor: where each pixel's ray meets the table
             depth = plane_depth(intrinsics, calib, h, w, self.plane_z)[:, None]
-        if self.view == "workspace":
-            return self._workspace_input(rgb, depth, intrinsics, calib, origin)
+        if self.view != "camera":
+            return self._view_input(rgb, depth, intrinsics, calib, origin)
         if self.crop is not None:
             # Crop first, then lift: a crop is the same camera with a shifted principal point, so
             # the crop's points are the full map's points under the window (the same bits), for a
@@ -174,13 +180,20 @@ class PointMapEncoder(nn.Module):
         _, valid = depth_to_point_map(depth, intrinsics, calib, out=x[:, 3:6])
         return self._with_points(x, valid, origin)
 
-    def _workspace_input(
+    def _view_input(
         self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor, origin: Tensor | None
     ) -> Tensor:
-        """:meth:`preprocess` with ``pm_view: workspace``: lift at the source resolution, resample
-        colour and points to the workspace window, then the usual crop."""
+        """:meth:`preprocess` with ``pm_view: workspace`` or ``top_down``: lift at the source
+        resolution, resample colour and points to the workspace window or draw them top-down
+        (``pm_view_size`` pixels a side), then the usual crop."""
         xyz, valid = depth_to_point_map(depth, intrinsics, calib)
-        rgb, xyz, valid = workspace_view(rgb, xyz, valid, intrinsics, calib, self.box_lo, self.box_hi, self.view_margin)
+        size = self.view_size or rgb.shape[-1]
+        if self.view == "workspace":
+            rgb, xyz, valid = workspace_view(
+                rgb, xyz, valid, intrinsics, calib, self.box_lo, self.box_hi, self.view_margin, size
+            )
+        else:
+            rgb, xyz, valid = top_down_view(rgb, xyz, valid, self.box_lo, self.box_hi, size, self.view_fill)
         if self.crop is not None:
             corners = self.crop.windows(*rgb.shape[:1], *rgb.shape[-2:])
             rgb, xyz, valid = (self.crop.crop_at(t, corners) for t in (rgb, xyz, valid))
@@ -217,7 +230,8 @@ class PointMapEncoder(nn.Module):
 
     def extra_repr(self) -> str:
         plane = f", plane_z={self.plane_z}" if self.depth_source == "plane" else ""
-        return f"relative={self.relative}, clip={self.clip}, depth={self.depth_source}{plane}, view={self.view}"
+        size = f", view_size={self.view_size}" if self.view_size else ""
+        return f"relative={self.relative}, clip={self.clip}, depth={self.depth_source}{plane}, view={self.view}{size}"
 
 
 class PointMapObsEncoder(nn.Module):
