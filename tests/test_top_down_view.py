@@ -14,6 +14,7 @@ import pytest
 import torch
 from policy_helpers import TINY_DIFFUSION, fit_one_batch, predict, tiny_normalizer
 
+from anyview import geometry as geo
 from anyview.errors import BadConfigError
 from anyview.nn.point_maps import point_map
 from anyview.nn.top_down_view import top_down_cells, top_down_view
@@ -100,7 +101,7 @@ def _top_down_of(env: FreeViewEnv, eye, fovy: float, size: int = 96):
     ws = TASKS["pick_cube"].workspace
     obs, _ = env.reset(0, camera=Camera(np.asarray(eye, dtype=float), np.asarray(ws.center), fovy, size, size))
     rgb = torch.as_tensor(obs["rgb"]).permute(2, 0, 1)[None]
-    depth = torch.as_tensor(obs["depth"].astype(np.float32) / 1000.0).reshape(1, 1, size, size)  # SPEC: uint16 mm
+    depth = torch.as_tensor(geo.depth_from_mm(obs["depth"])).reshape(1, 1, size, size)
     xyz, valid = point_map(
         depth, torch.tensor(obs["intrinsics"])[None].float(), torch.tensor(obs["calib"])[None].float()
     )

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
+from anyview.geometry import depth_from_mm
 from anyview.nn.point_maps import point_map
 from anyview.nn.top_down_view import top_down_view
 from anyview.sim.camera import Camera
@@ -36,7 +37,7 @@ def main() -> None:
         eye = centre + dist * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
         obs, _ = env.reset(0, camera=Camera(eye, centre, fovy, SIZE, SIZE))
         rgb = torch.as_tensor(obs["rgb"]).permute(2, 0, 1)[None]
-        depth = torch.as_tensor(obs["depth"].astype(np.float32) / 1000.0).reshape(1, 1, SIZE, SIZE)  # uint16 mm
+        depth = torch.as_tensor(depth_from_mm(obs["depth"])).reshape(1, 1, SIZE, SIZE)
         intr, calib = torch.tensor(obs["intrinsics"])[None].float(), torch.tensor(obs["calib"])[None].float()
         xyz, valid = point_map(depth, intr, calib)
         top, _, _ = top_down_view(rgb, xyz, valid, lo, hi, GRID)

@@ -15,8 +15,10 @@ stays a hole (validity 0), and what it saw lands where it is.
 - Each cell shows its highest point (a z-buffer on base-frame z), so the top of an object hides
   the table under it, as a camera above would see. Among points of equal height the one with
   the largest pixel index wins, so the output is the same for any thread count.
-- Points outside the box are left out (the arm above it, the floor, walls), with ``below`` of
-  slack under the box's floor so the table top (the floor in every task) is not lost to depth noise.
+- Points outside the grid's square or the box's heights are left out (the arm above the box,
+  the floor, walls), with ``below`` of slack under the box's floor so the table top (the floor
+  in every task) is not lost to depth noise. Along the box's shorter side the square reaches a
+  little past it (pick_cube's 0.5 m of x in a 0.6 m square), and those points stay.
 - ``fill`` passes of a 3x3 neighbourhood fill empty cells with their highest neighbour's point:
   a camera low over the table samples it sparsely along its line of sight (from 10 deg of
   elevation a pixel covers ~6x its width along the ground), which leaves stripes of empty cells.
@@ -90,9 +92,8 @@ def top_down_view(
             for dc in range(3):
                 torch.maximum(near, padded[..., dr : dr + size, dc : dc + size], out=near)
         best = torch.where(empty, near, best)
-    ids = torch.where(best >= 0, best % pixels, -1)
-    ok = ids >= 0
-    take = ids.clamp_min(0).flatten(1)  # [N, size*size]
+    ok = best >= 0
+    take = (best.clamp_min(0) % pixels).flatten(1)  # [N, size*size]: each cell's source pixel
     out_xyz = xyz.flatten(2).gather(2, take[:, None].expand(-1, 3, -1)).view(n, 3, size, size)
     out_rgb = rgb.flatten(2).gather(2, take[:, None].expand(-1, rgb.shape[1], -1)).view(n, rgb.shape[1], size, size)
     return out_rgb * ok.to(out_rgb.dtype), out_xyz * ok.to(out_xyz.dtype), ok
