@@ -2,7 +2,7 @@
 on a real store, in the same run, alternating round by round.
 
     python benchmarks/train_throughput.py --dataset STORE [--baseline 31f0bd4] [--policies dp,pm_dp]
-        [--steps 200] [--rounds 2] [--new "preset=cpu"] [--new "preset=cpu_fast"] [--out F]
+        [--steps 200] [--rounds 2] [--baseline-set "preset=cpu k=v"] [--new "preset=cpu"] [--new "preset=cpu_fast"] [--out F]
 
 Each variant runs the whole training loop as a user's `anyview train` does (the store's reader,
 the policy, AdamW, the EMA, logging and checkpoints) in a fresh process and a fresh run folder,
@@ -10,7 +10,7 @@ for ``--steps`` steps of its preset's recipe. Every optimiser step is timed thro
 ``train_stage``'s ``on_step`` hook, so process start-up and loading the store are left out and
 the first ``--warm`` steps (one-off allocations) are dropped; checkpoint writes inside the timed
 window are counted, since a real run pays them. ``baseline`` is the commit's ``src`` (extracted
-with ``git archive``) and its own ``cpu`` preset; each ``--new`` is this tree with a preset and
+with ``git archive``) and its own ``cpu`` preset (``--baseline-set``: another preset, overrides); each ``--new`` is this tree with a preset and
 ``key=value`` overrides. The rounds alternate baseline / new / baseline / new ..., so a host whose
 speed drifts (this one's does, by a third within an hour) slows all of them alike; the report is
 each variant's median over rounds, its ratio to the baseline of the same policy, and that ratio
@@ -91,6 +91,8 @@ def main(argv=None) -> None:
         default="31f0bd4",
         help="the commit whose code is the baseline (default: 31f0bd4, before this work)",
     )
+    ap.add_argument("--baseline-set", default="preset=cpu", metavar="'preset=NAME k=v ...'",
+                    help="the baseline's preset and overrides, as --new's (default: preset=cpu)")
     ap.add_argument("--policies", default="dp,pm_dp", help="comma-separated policies (default: dp,pm_dp)")
     ap.add_argument("--steps", type=int, default=200, help="training steps per variant and round (default: 200)")
     ap.add_argument("--warm", type=int, default=10, help="first steps left out of the timing (default: 10)")
@@ -112,7 +114,7 @@ def main(argv=None) -> None:
     new = args.new or ["preset=cpu"]
     tmp = Path(tempfile.mkdtemp(prefix="anyview-throughput-"))
     base_src = _extract(args.baseline, tmp / "baseline")
-    variants = [("baseline", str(base_src), "cpu", [])]
+    variants = [("baseline", str(base_src), *_parse_variant(args.baseline_set))]
     variants += [(f"new: {v}", str(ROOT / "src"), *_parse_variant(v)) for v in new]
     env = {**os.environ, "PYTHONPATH": ""}
     results: dict = {}

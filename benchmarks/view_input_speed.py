@@ -7,7 +7,8 @@ part of a training step the input changes, pm_dp's per-frame encoder (lifting, t
 crop, the small CNN and its keypoints, backward and AdamW), at the cpu recipe's 128 frames per
 step (batch 64, 2 images each), for ``camera`` at 64 px (the cpu recipe as it is; the baseline)
 and the workspace and top-down views from 64 px and from 128 px frames, each fed to the network
-at 64 px (``pm_view_size``) and cropped to 56. Variants alternate round by round, so a host
+at 64 px (``pm_view_size``) and cropped to 56, and the top-down view as the training loop's
+view cache hands it to the step (drawn once, outside the timed step). Variants alternate round by round, so a host
 whose speed drifts slows all alike; the report is each one's median over rounds and its ratio
 to the baseline. The rest of a step (the UNet, the sampler) does not depend on the view.
 """
@@ -34,6 +35,8 @@ VARIANTS = (  # name, source side, extra settings
     ("workspace 128->64", 128, {"pm_view": "workspace", "pm_view_size": 64}),
     ("top_down 64", 64, {"pm_view": "top_down"}),
     ("top_down 128->64", 128, {"pm_view": "top_down", "pm_view_size": 64}),
+    # The training loop's view cache (TrainConfig.view_cache): the views drawn once, outside the step.
+    ("top_down 128->64 cached", 128, {"pm_view": "top_down", "pm_view_size": 64, "cached": True}),
 )
 
 
@@ -66,14 +69,20 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("docs/results/speed/view_input.json"), help="JSON report")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    setups = {name: (_encoder(size, extra), _frames(a.frames, size)) for name, size, extra in VARIANTS}
+    setups = {}
+    for name, size, extra in VARIANTS:
+        extra = dict(extra)
+        cached = extra.pop("cached", False)
+        (enc, opt), frames = _encoder(size, extra), _frames(a.frames, size)
+        view = enc.frame_view(*frames) if cached else None
+        setups[name] = (enc, opt, frames, view)
     times: dict[str, list[float]] = {name: [] for name in setups}
     for r in range(a.rounds + 1):  # round 0 warms oneDNN's kernel choice and is dropped
-        for name, ((enc, opt), frames) in setups.items():
+        for name, (enc, opt, frames, view) in setups.items():
             t = time.perf_counter()
             for _ in range(a.iters):
                 opt.zero_grad(set_to_none=True)
-                enc(*frames).square().mean().backward()
+                enc(*frames, view=view).square().mean().backward()
                 opt.step()
             if r:
                 times[name].append((time.perf_counter() - t) / a.iters)
@@ -85,7 +94,7 @@ def main() -> None:
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(report, indent=2) + "\n")
     for row in rows:
-        print(f"{row['variant']:>18}: {row['seconds_per_step'] * 1000:6.1f} ms/step  x{row['ratio_to_camera_64']:.2f}")
+        print(f"{row['variant']:>25}: {row['seconds_per_step'] * 1000:6.1f} ms/step  x{row['ratio_to_camera_64']:.2f}")
     print(f"wrote {a.out}")
 
 

@@ -207,6 +207,18 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.normalizer = normalizer or Normalizer.fit({"state": self.state, "action": self.action})
         self.state_n = self.normalizer.normalize("state", self.state)
         self.action_n = self.normalizer.normalize("action", self.action)
+        self.frame_arrays: dict[str, np.ndarray] = {}
+
+    def attach_frames(self, arrays: dict[str, np.ndarray]) -> None:
+        """Per-frame arrays [N_frames, ...], one row per frame of this dataset in its order, that
+        every sample then carries over its observation window as it carries rgb ([n_obs, ...]
+        per sample): a policy's once-per-store preprocessing of its frames (pm_dp's views)."""
+        for key, a in arrays.items():
+            if len(a) != len(self.rgb):
+                raise ValueError(f"{key} has {len(a)} rows for a dataset of {len(self.rgb)} frames")
+            if key in ("rgb", "depth", "state", "action", "calib", "intrinsics"):
+                raise ValueError(f"{key} is a sample's own key; per-frame arrays need names of their own")
+        self.frame_arrays = {**self.frame_arrays, **arrays}
 
     def __len__(self) -> int:
         return len(self.state)
@@ -259,6 +271,8 @@ class FreeViewDataset(torch.utils.data.Dataset):
         if self.canonical:
             out["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 1, 4, 2, 3)))
             out["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, :, None] / 1000.0)
+        for key, a in self.frame_arrays.items():
+            out[key] = torch.from_numpy(a[obs])
         return out
 
     def __getitem__(self, t: int) -> dict[str, torch.Tensor]:
@@ -282,4 +296,6 @@ class FreeViewDataset(torch.utils.data.Dataset):
         if self.canonical:
             item["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 3, 1, 2)))
             item["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, None] / 1000.0)
+        for key, a in self.frame_arrays.items():
+            item[key] = torch.from_numpy(a[obs])
         return item

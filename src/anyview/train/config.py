@@ -45,6 +45,11 @@ class TrainConfig:
     fused_adamw: bool = False
     # Gather the next batches in a background thread while the step runs (the same batches).
     prefetch: bool = False
+    # Draw every frame's pm_view (workspace / top_down) once before the first step and hand the
+    # steps those views instead of lifting and splatting each frame again (the same bits; see
+    # PointMapDiffusionPolicy.view_cache, which declines where a view is not the frame's alone).
+    # It holds the views in memory: ~64 KB per frame at pm_view_size 64.
+    view_cache: bool = True
     seed: int = 0
     threads: int | None = None  # torch CPU threads; None = torch's default
     # Train without the frames whose action repeats the previous one (the expert's settle waits;

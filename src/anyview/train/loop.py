@@ -8,6 +8,7 @@ the loop on its slice of each global batch; rank 0 alone writes."""
 from __future__ import annotations
 
 import contextlib
+import copy
 import csv
 import inspect
 import json
@@ -218,6 +219,27 @@ def _tensorboard(path: Path):
     return SummaryWriter(log_dir=str(path))
 
 
+def _with_view_cache(policy, ds, cfg: TrainConfig, dev: torch.device):
+    """``ds`` as it is, or a shallow copy carrying the policy's once-per-store views of its
+    frames (``cfg.view_cache`` and a policy that draws them: pm_dp with a pm_view)."""
+    draw = getattr(policy, "view_cache", None)
+    if not cfg.view_cache or draw is None or not hasattr(ds, "attach_frames"):
+        return ds
+    import time
+
+    t = time.perf_counter()
+    with autocast(dev, cfg.precision):  # as the step draws them
+        arrays = draw(ds)
+    if not arrays:
+        return ds
+    if D.is_main():
+        mb = sum(a.nbytes for a in arrays.values()) / 2**20
+        print(f"note: drew the views of {len(ds.rgb)} frames once ({time.perf_counter() - t:.1f} s, {mb:.0f} MB)", flush=True)
+    ds = copy.copy(ds)  # the caller's dataset stays as it was (another stage, another policy)
+    ds.attach_frames(arrays)
+    return ds
+
+
 def planned_steps(samples: int, batch_size: int, epochs: int, max_steps: int | None) -> tuple[int, int]:
     """(steps per epoch, total steps) of a training over ``samples`` windows: whole batches per
     epoch, ``epochs`` of them, capped by ``max_steps``. The learning-rate schedule spans the total."""
@@ -261,6 +283,7 @@ def train_stage(
     steps_per_epoch, total = planned_steps(len(ds), cfg.batch_size, epochs, cfg.max_steps)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg.warmup_steps, total))
     model = _loss_module(policy, dev)  # under DDP its construction copies rank 0's weights to all
+    ds = _with_view_cache(policy, ds, cfg, dev)
     ema = EMA(policy) if cfg.ema and main else None  # only rank 0 saves it, so only rank 0 keeps it
     step = 0
     ckdir = run / "checkpoints"

@@ -28,6 +28,7 @@ DDPM objective, sampled with DDIM or DDPM.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -61,6 +62,8 @@ IN_CHANNELS = 7  # RGB, scaled XYZ, validity
 # The gripper's tool point (base frame, metres) [B, 3], put into the batch by the policy for the
 # end-effector-centred variant: the newest state's xyz, un-normalised.
 ORIGIN_KEY = "pm_origin"
+# A training batch's precomputed views of its frames ([B, n_obs, ...] each; PointMapEncoder.frame_view).
+VIEW_KEYS = ("view_rgb", "view_xyz", "view_valid")
 
 
 class PointMapKeypoints(nn.Module):
@@ -157,18 +160,30 @@ class PointMapEncoder(nn.Module):
         self.register_buffer("rgb_shift", -mean / std, persistent=False)
 
     def preprocess(
-        self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor, origin: Tensor | None = None
+        self,
+        rgb: Tensor,
+        depth: Tensor,
+        intrinsics: Tensor,
+        calib: Tensor,
+        origin: Tensor | None = None,
+        view: tuple[Tensor, Tensor, Tensor] | None = None,
     ) -> Tensor:
-        """The backbone's input [N,7,h,w] (RGB, scaled XYZ, validity), after the (optional) crop."""
+        """The backbone's input [N,7,h,w] (RGB, scaled XYZ, validity), after the (optional) crop.
+        ``view``: the frames' :meth:`frame_view`, drawn before (the training loop's cache), for
+        ``pm_view`` workspace or top_down; the frames themselves are then not read."""
         if rgb.shape[-2:] != depth.shape[-2:]:
             raise ValueError(f"rgb is {tuple(rgb.shape[-2:])} but depth is {tuple(depth.shape[-2:])}")
         if self.relative and origin is None:
             raise ValueError("the end-effector-centred point map needs the gripper's position (origin)")
         n, _, h, w = rgb.shape
+        if self.view != "camera":
+            if view is None:
+                view = self.frame_view(rgb, depth, intrinsics, calib)
+            return self._view_input(view, origin)
+        if view is not None:
+            raise ValueError("a precomputed view was given to the camera input (pm_view=camera draws none)")
         if self.depth_source == "plane":  # no sensor: where each pixel's ray meets the table
             depth = plane_depth(intrinsics, calib, h, w, self.plane_z)[:, None]
-        if self.view != "camera":
-            return self._view_input(rgb, depth, intrinsics, calib, origin)
         if self.crop is not None:
             # Crop first, then lift: a crop is the same camera with a shifted principal point, so
             # the crop's points are the full map's points under the window (the same bits), for a
@@ -180,20 +195,29 @@ class PointMapEncoder(nn.Module):
         _, valid = depth_to_point_map(depth, intrinsics, calib, out=x[:, 3:6])
         return self._with_points(x, valid, origin)
 
-    def _view_input(
-        self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor, origin: Tensor | None
-    ) -> Tensor:
-        """:meth:`preprocess` with ``pm_view: workspace`` or ``top_down``: lift at the source
-        resolution, resample colour and points to the workspace window or draw them top-down
-        (``pm_view_size`` pixels a side), then the usual crop."""
+    def frame_view(self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``pm_view`` workspace or top_down of whole frames, before the crop: rgb [N,3,s,s] (the
+        input's dtype), base-frame xyz [N,3,s,s] (metres) and validity [N,1,s,s] (bool), ``s``
+        = ``pm_view_size`` (unset: the frame's side). Lifted at the source resolution, then
+        resampled to the workspace window or drawn top-down. A function of each frame alone (its
+        pixels, intrinsics and told calibration), the same bits whatever else is in the batch,
+        so the training loop may draw every frame's view once (``TrainConfig.view_cache``)."""
+        if self.view == "camera":
+            raise ValueError("pm_view=camera draws no view")
+        if self.depth_source == "plane":  # no sensor: where each pixel's ray meets the table
+            depth = plane_depth(intrinsics, calib, *rgb.shape[-2:], self.plane_z)[:, None]
         xyz, valid = depth_to_point_map(depth, intrinsics, calib)
         size = self.view_size or rgb.shape[-1]
         if self.view == "workspace":
-            rgb, xyz, valid = workspace_view(
-                rgb, xyz, valid, intrinsics, calib, self.box_lo, self.box_hi, self.view_margin, size
-            )
-        else:
-            rgb, xyz, valid = top_down_view(rgb, xyz, valid, self.box_lo, self.box_hi, size, self.view_fill)
+            return workspace_view(rgb, xyz, valid, intrinsics, calib, self.box_lo, self.box_hi, self.view_margin, size)
+        return top_down_view(rgb, xyz, valid, self.box_lo, self.box_hi, size, self.view_fill)
+
+    def _view_input(self, view: tuple[Tensor, Tensor, Tensor], origin: Tensor | None) -> Tensor:
+        """:meth:`preprocess` of a :meth:`frame_view`: the usual crop, then the backbone's input."""
+        rgb, xyz, valid = view
+        size = self.view_size
+        if size is not None and (rgb.shape[-2:] != (size, size) or xyz.shape[-2:] != (size, size)):
+            raise ValueError(f"the view is {tuple(rgb.shape[-2:])}, not pm_view_size {size}")
         if self.crop is not None:
             corners = self.crop.windows(*rgb.shape[:1], *rgb.shape[-2:])
             rgb, xyz, valid = (self.crop.crop_at(t, corners) for t in (rgb, xyz, valid))
@@ -216,9 +240,15 @@ class PointMapEncoder(nn.Module):
         return x
 
     def forward(
-        self, rgb: Tensor, depth: Tensor, intrinsics: Tensor, calib: Tensor, origin: Tensor | None = None
+        self,
+        rgb: Tensor,
+        depth: Tensor,
+        intrinsics: Tensor,
+        calib: Tensor,
+        origin: Tensor | None = None,
+        view: tuple[Tensor, Tensor, Tensor] | None = None,
     ) -> Tensor:
-        x = self.preprocess(rgb, depth, intrinsics, calib, origin)
+        x = self.preprocess(rgb, depth, intrinsics, calib, origin, view)
         return self.backbone(x, x[:, 3:6], x[:, 6:] > 0.5)
 
     def keypoints(
@@ -271,7 +301,10 @@ class PointMapObsEncoder(nn.Module):
         origin = batch.get(ORIGIN_KEY)
         if origin is not None:
             origin = origin.float().repeat_interleave(k, dim=0)
-        img = self.frame_encoder(frames_rgb, frames_depth, intr, calib, origin)
+        view = None
+        if VIEW_KEYS[0] in batch:  # the frames' views, drawn once per store by the training loop
+            view = tuple(batch[key][:, -k:].flatten(0, 1) for key in VIEW_KEYS)
+        img = self.frame_encoder(frames_rgb, frames_depth, intr, calib, origin, view)
         cond = join_features(img, self.state_mlp(batch["state"].float()), b, t, k)
         return cond, img.view(b, k, -1)[:, -1]
 
@@ -309,6 +342,40 @@ class PointMapDiffusionPolicy(DiffusionPolicy):
 
     def _make_obs_encoder(self, config: PolicyConfig) -> nn.Module:
         return make_point_map_encoder(config, self.settings)
+
+    def view_cache(self, ds, chunk: int = 256) -> dict[str, np.ndarray] | None:
+        """Every frame of the dataset ``ds`` (a :class:`~anyview.data.dataset.FreeViewDataset`)
+        drawn once through ``pm_view``: ``VIEW_KEYS`` -> [N_frames, ...] arrays for
+        ``FreeViewDataset.attach_frames``, so that a training step reads its frames' views
+        instead of lifting and splatting every frame again (at a 128 px source most of the
+        encoder's time). The same bits as drawing them in the step: a frame's view is a function
+        of the frame alone, and the dataset hands the step these very pixels, intrinsics and
+        calibration. None where the view depends on more than the frame: the camera input (it
+        crops before lifting), background removal (its own crop and masks), and calibration
+        noise in training (``policy.calib_noise``, the store's ``calib_error``)."""
+        enc = self.obs_encoder.frame_encoder
+        if (
+            enc.view == "camera"
+            or self.obs_encoder.background is not None
+            or self.config.calib_noise > 0
+            or getattr(ds, "calib_error", None) is not None
+        ):
+            return None
+        dev = enc.box_lo.device
+        ep = ds.frame_episode
+        out: dict[str, np.ndarray] = {}
+        with torch.no_grad():
+            for s in range(0, len(ds.rgb), chunk):
+                rows = slice(s, s + chunk)
+                # As FreeViewDataset.batch hands them to the step (the same conversion, bit for bit).
+                rgb = torch.from_numpy(np.ascontiguousarray(ds.rgb[rows].transpose(0, 3, 1, 2)))
+                depth = torch.from_numpy(ds.depth[rows].astype(np.float32)[:, None] / 1000.0)
+                intr, calib = torch.from_numpy(ds.intrinsics[ep[rows]]), torch.from_numpy(ds.calib[ep[rows]])
+                view = enc.frame_view(*(t.to(dev) for t in (rgb, depth, intr, calib)))
+                for key, v in zip(VIEW_KEYS, view):
+                    a = v.cpu().numpy()
+                    out.setdefault(key, np.empty((len(ds.rgb), *a.shape[1:]), a.dtype))[rows] = a
+        return out
 
     def _inputs(self, batch: dict[str, Tensor], training: bool, generator: torch.Generator | None) -> dict[str, Tensor]:
         # Training batches carry normalised states and get the calibration noise; observations do not.
