@@ -141,7 +141,7 @@ def main(argv=None) -> None:
     import statistics
 
     report = {"benchmark": "train_throughput", "dataset": str(args.dataset), "baseline_commit": args.baseline,
-              "steps": args.steps, "warm": args.warm, "rounds": args.rounds, "threads": args.threads,
+              "baseline_set": args.baseline_set, "steps": args.steps, "warm": args.warm, "rounds": args.rounds, "threads": args.threads,
               "cpus": os.cpu_count(), "policies": {}}  # fmt: skip
     for policy, by_label in results.items():
         base = statistics.median(x["samples_per_s"] for x in by_label["baseline"])
