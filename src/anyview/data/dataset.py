@@ -99,6 +99,15 @@ def idle_frames(action: np.ndarray, starts: np.ndarray, ends: np.ndarray, tol: f
     return idle
 
 
+def _images(rgb: np.ndarray, depth: np.ndarray, idx) -> tuple[torch.Tensor, torch.Tensor]:
+    """Stored frames ``idx`` ([..., H, W, 3] uint8 colour, [..., H, W] depth in mm) channels
+    first: rgb uint8 [..., 3, H, W] and depth in metres float32 [..., 1, H, W]."""
+    return (
+        torch.from_numpy(np.ascontiguousarray(np.moveaxis(rgb[idx], -1, -3))),
+        torch.from_numpy(geo.depth_from_mm(depth[idx])[..., None, :, :]),
+    )
+
+
 def _camera_and_base_dm(points: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Base-frame points [N, K, 3] (metres) in each frame's camera frame (extrinsics ``ext``
     [N, 4, 4]) and in the base frame, flattened to [N, 3K] float32 decimetres."""
@@ -209,6 +218,11 @@ class FreeViewDataset(torch.utils.data.Dataset):
         self.action_n = self.normalizer.normalize("action", self.action)
         self.frame_arrays: dict[str, np.ndarray] = {}
 
+    def frames(self, idx) -> tuple[torch.Tensor, torch.Tensor]:
+        """The frames ``idx`` (an index array of any shape, or a slice) as every sample carries
+        them: rgb uint8 [..., 3, H, W] and depth in metres float32 [..., 1, H, W]."""
+        return _images(self.rgb, self.depth, idx)
+
     def attach_frames(self, arrays: dict[str, np.ndarray]) -> None:
         """Per-frame arrays [N_frames, ...], one row per frame of this dataset in its order, that
         every sample then carries over its observation window as it carries rgb ([n_obs, ...]
@@ -252,9 +266,10 @@ class FreeViewDataset(torch.utils.data.Dataset):
         s, n = self.ep_start[e][:, None], self.ep_end[e][:, None] - 1
         obs = np.clip(ts[:, None] + np.arange(1 - self.n_obs, 1), s, n)  # [B, n_obs]
         act = np.clip(ts[:, None] + np.arange(self.horizon), s, n)  # [B, horizon]
+        rgb, depth = self.frames(obs)
         out = {
-            "rgb": torch.from_numpy(np.ascontiguousarray(self.rgb[obs].transpose(0, 1, 4, 2, 3))),
-            "depth": torch.from_numpy(self.depth[obs].astype(np.float32)[:, :, None] / 1000.0),
+            "rgb": rgb,
+            "depth": depth,
             "state": torch.from_numpy(self.state_n[obs]),
             "action": torch.from_numpy(self.action_n[act]),
             "calib": self.told_calib(ts, e, epoch),
@@ -269,17 +284,17 @@ class FreeViewDataset(torch.utils.data.Dataset):
             out["demo_cam"] = torch.from_numpy(self.demo_cam[obs[:, -1]])
             out["demo_base"] = torch.from_numpy(self.demo_base[obs[:, -1]])
         if self.canonical:
-            out["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 1, 4, 2, 3)))
-            out["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, :, None] / 1000.0)
+            out["canonical_rgb"], out["canonical_depth"] = _images(self.canonical_rgb, self.canonical_depth, obs)
         for key, a in self.frame_arrays.items():
             out[key] = torch.from_numpy(a[obs])
         return out
 
     def __getitem__(self, t: int) -> dict[str, torch.Tensor]:
         obs, act, e = self.indices(int(t))
+        rgb, depth = self.frames(obs)
         item = {
-            "rgb": torch.from_numpy(np.ascontiguousarray(self.rgb[obs].transpose(0, 3, 1, 2))),
-            "depth": torch.from_numpy(self.depth[obs].astype(np.float32)[:, None] / 1000.0),
+            "rgb": rgb,
+            "depth": depth,
             "state": torch.from_numpy(self.state_n[obs]),
             "action": torch.from_numpy(self.action_n[act]),
             "calib": self.told_calib(np.asarray([t]), np.asarray([e]))[0],
@@ -294,8 +309,7 @@ class FreeViewDataset(torch.utils.data.Dataset):
             item["demo_cam"] = torch.from_numpy(self.demo_cam[obs[-1]])
             item["demo_base"] = torch.from_numpy(self.demo_base[obs[-1]])
         if self.canonical:
-            item["canonical_rgb"] = torch.from_numpy(np.ascontiguousarray(self.canonical_rgb[obs].transpose(0, 3, 1, 2)))
-            item["canonical_depth"] = torch.from_numpy(self.canonical_depth[obs].astype(np.float32)[:, None] / 1000.0)
+            item["canonical_rgb"], item["canonical_depth"] = _images(self.canonical_rgb, self.canonical_depth, obs)
         for key, a in self.frame_arrays.items():
             item[key] = torch.from_numpy(a[obs])
         return item

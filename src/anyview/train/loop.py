@@ -14,6 +14,7 @@ import inspect
 import json
 import math
 import random
+import time
 from pathlib import Path
 
 import numpy as np
@@ -225,8 +226,6 @@ def _with_view_cache(policy, ds, cfg: TrainConfig, dev: torch.device):
     draw = getattr(policy, "view_cache", None)
     if not cfg.view_cache or draw is None or not hasattr(ds, "attach_frames"):
         return ds
-    import time
-
     t = time.perf_counter()
     with autocast(dev, cfg.precision):  # as the step draws them
         arrays = draw(ds)

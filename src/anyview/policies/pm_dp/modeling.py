@@ -367,9 +367,7 @@ class PointMapDiffusionPolicy(DiffusionPolicy):
         with torch.no_grad():
             for s in range(0, len(ds.rgb), chunk):
                 rows = slice(s, s + chunk)
-                # As FreeViewDataset.batch hands them to the step (the same conversion, bit for bit).
-                rgb = torch.from_numpy(np.ascontiguousarray(ds.rgb[rows].transpose(0, 3, 1, 2)))
-                depth = torch.from_numpy(ds.depth[rows].astype(np.float32)[:, None] / 1000.0)
+                rgb, depth = ds.frames(rows)  # as the dataset hands them to the step
                 intr, calib = torch.from_numpy(ds.intrinsics[ep[rows]]), torch.from_numpy(ds.calib[ep[rows]])
                 view = enc.frame_view(*(t.to(dev) for t in (rgb, depth, intr, calib)))
                 for key, v in zip(VIEW_KEYS, view):
