@@ -31,9 +31,11 @@ def predict(policy, obs, seed: int = 123) -> torch.Tensor:
     return policy.predict_action(obs, generator=torch.Generator().manual_seed(seed))
 
 
-def fit_one_batch(policy, batch, steps: int, lr: float) -> list[float]:
+def fit_one_batch(policy, batch, steps: int, lr: float, stop_below: float | None = None) -> list[float]:
     """Train on one batch with fixed noise; the losses per step. Cosine decay as the trainer's:
-    a sharp mixture (BC-T) keeps swapping modes at a constant lr."""
+    a sharp mixture (BC-T) keeps swapping modes at a constant lr. ``stop_below``: stop at the
+    first step whose loss is under that fraction of the first (an overfit test's bar, reached
+    within ``steps``: the rest of the schedule would only cost time)."""
     policy.train()
     opt = torch.optim.Adam(policy.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
@@ -45,13 +47,16 @@ def fit_one_batch(policy, batch, steps: int, lr: float) -> list[float]:
         opt.step()
         sched.step()
         losses.append(loss.item())
+        if stop_below is not None and losses[-1] < losses[0] * stop_below:
+            break
     policy.eval()
     return losses
 
 
-def train_steps(policy, batch, n: int, lr: float = 1e-3) -> list[float]:
+def train_steps(policy, batch, n: int, lr: float = 1e-3, stop_below: float | None = None) -> list[float]:
     """``n`` Adam steps at a constant ``lr`` on the policy's trainable parameters (stage 2 trains
-    only the twin), fixed noise; the losses per step. Leaves the policy in eval mode."""
+    only the twin), fixed noise; the losses per step. Leaves the policy in eval mode.
+    ``stop_below`` as in :func:`fit_one_batch`."""
     policy.train()
     opt = torch.optim.Adam(policy.trainable_parameters(), lr=lr)
     losses = []
@@ -61,5 +66,7 @@ def train_steps(policy, batch, n: int, lr: float = 1e-3) -> list[float]:
         loss.backward()
         opt.step()
         losses.append(loss.item())
+        if stop_below is not None and losses[-1] < losses[0] * stop_below:
+            break
     policy.eval()
     return losses

@@ -90,7 +90,7 @@ def test_shapes_and_determinism(normalizer: Normalizer, name: str) -> None:
 @pytest.mark.parametrize("name", ["act", "dp3"])
 def test_one_batch_overfits(normalizer: Normalizer, name: str) -> None:
     policy = build(normalizer, name)
-    losses = fit_one_batch(policy, make_batch(), 150, 2e-3)
+    losses = fit_one_batch(policy, make_batch(), 150, 2e-3, stop_below=0.1)
     assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
 
 

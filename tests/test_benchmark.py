@@ -115,6 +115,7 @@ def test_refusals(tiny, tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "valid suites" in r.stderr
 
 
+@pytest.mark.slow  # a tiny Table 2 generated, trained, evaluated, reused and resumed (~25 s): make test-slow, and CI, run it
 def test_tiny_table2_end_to_end_reuse_and_resume(tiny, jobs_in_process, tmp_path):
     root = tmp_path / "bench"
     r = run_benchmark("table2", tiny, root, tasks=["lift_cube"], methods=["dp", "cal_dp"], workers=1, progress=False)
@@ -184,6 +185,7 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, jobs_in_process, tmp_path
     assert dry["jobs"] == 20 and dry["todo"] == 16
 
 
+@pytest.mark.slow  # a real generate and train subprocess, the train failing (~12 s): make test-slow, and CI, run it
 def test_a_failing_job_stops_with_its_log(monkeypatch, tmp_path):
     monkeypatch.setitem(SCALES, "broken", Scale("broken", "cpu", 32, 2, 2, (1,), train_overrides=("policy.no_such_key=1",), videos=0))
     with pytest.raises(JobFailedError, match=r"train dp-lift_cube failed \(exit 2\).*log: "):

@@ -48,6 +48,7 @@ def test_layout_and_summary(store):
     np.testing.assert_allclose(geo.calib_to_pose(root["meta/calib"][0]), root["meta/extrinsics"][0], atol=1e-5)
 
 
+@pytest.mark.slow  # a store generated again by two worker processes (~15 s): make test-slow, and CI, run it
 def test_two_workers_write_the_same_bytes(store, tmp_path):
     other = tmp_path / "two.zarr"
     generate("lift_cube", 3, other, image_size=48, workers=2, progress=False)

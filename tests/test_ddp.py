@@ -115,6 +115,7 @@ def test_tensorboard_scalars_and_running_without_it(store, tmp_path, monkeypatch
 # ---------------------------------------------------------------- 2 processes
 
 
+@pytest.mark.slow  # two torchrun processes, three runs: grad, NaN, an odd batch (~25 s): make test-slow, and CI, run it
 def test_ddp_gradient_equals_single_process_gradient_and_nan_stops_all(tmp_path):
     r = launch([str(HERE), "grad", str(tmp_path)], tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]

@@ -67,6 +67,7 @@ def test_random_policy_scores_about_zero(tmp_path):
     assert all(r["steps"] == 70 or r["failure"] for r in info["per_episode"] if not r["success"])
 
 
+@pytest.mark.slow  # the same episodes in one and in two worker processes (~25 s): make test-slow, and CI, run it
 def test_one_and_two_workers_identical(trained, tmp_path):
     kw = dict(episodes=2, seed=5000, calib_noise=0.05, n_action_steps=6, videos=1)
     one = evaluate(EvalConfig(str(trained), "lift_cube", workers=1, **kw), tmp_path / "w1", progress=False)

@@ -315,7 +315,7 @@ def test_shapes_registry_and_refusals():
 
 def test_one_batch_overfits():
     policy = build()
-    losses = fit_one_batch(policy, make_batch(), 150, 3e-3)
+    losses = fit_one_batch(policy, make_batch(), 150, 3e-3, stop_below=0.1)
     assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
 
 
@@ -342,6 +342,7 @@ def test_save_and_load_give_identical_actions(tmp_path):
         assert torch.equal(predict(policy, obs), predict(rebuilt, obs))
 
 
+@pytest.mark.slow  # pm_dp trained two steps, saved, loaded and run for an episode (~11 s): make test-slow, and CI, run it
 def test_train_two_steps_and_evaluate_one_episode(tmp_path):
     from anyview.evaluation import EvalConfig, evaluate
     from anyview.train import TrainConfig, load_checkpoint, load_policy, train

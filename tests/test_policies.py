@@ -92,7 +92,7 @@ def test_zero_gate_stage2_starts_as_the_dp_at_batch1(normalizer: Normalizer) -> 
 def test_one_batch_overfits(normalizer: Normalizer, name: str) -> None:
     # Fixed noise and timesteps make this plain regression: the gradient path must drive it down.
     policy = build(normalizer, policy=name)
-    losses = train_steps(policy, make_batch(), 150)
+    losses = train_steps(policy, make_batch(), 150, stop_below=0.1)
     assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
 
 

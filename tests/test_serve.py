@@ -97,6 +97,7 @@ def test_hello_describes_the_policy_and_binds_loopback(served):
     assert build_parser().parse_args(["serve", "--checkpoint", "x"]).host == "127.0.0.1"
 
 
+@pytest.mark.slow  # an episode through a served policy and the same one in-process (~10 s): make test-slow, and CI, run it
 def test_served_episode_gives_the_in_process_actions(served, tmp_path):
     """One simulated episode through the server, against the same episode in-process: the same
     actions bit for bit (sampling noise, calibration noise, n_action_steps all follow the seed)."""
@@ -259,6 +260,7 @@ def test_a_frame_over_the_transport_limit_closes_only_that_connection(served):
 
 
 # --------------------------------------------------------------------------- many robots
+@pytest.mark.slow  # eight client processes against one server (~9 s): make test-slow, and CI, run it
 def test_eight_client_processes_keep_their_own_histories(served, tmp_path):
     procs = [subprocess.Popen([sys.executable, str(HELPERS), served["url"], served["token"], str(seed), "5",
                                str(tmp_path / f"{seed}.json")], stderr=subprocess.PIPE, text=True)  # fmt: skip

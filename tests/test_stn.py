@@ -239,7 +239,7 @@ def test_identity_at_init() -> None:
 def test_stn_dp_one_batch_overfits(normalizer: Normalizer) -> None:
     policy = build(normalizer, "stn_dp")
     batch = make_batch()
-    losses = fit_one_batch(policy, batch, 120, 2e-3)
+    losses = fit_one_batch(policy, batch, 120, 2e-3, stop_below=0.1)
     assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
 
 
