@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import cv2
+import pytest
 from cli_inprocess import anyview
 
 ANYVIEW = [sys.executable, "-m", "anyview"]
@@ -52,6 +53,7 @@ def test_help_explains_every_flag():
         assert flag in r.stdout
 
 
+@pytest.mark.slow  # every task built and rendered through the CLI (~10 s): make test-slow, and CI, run it
 def test_gallery_of_all_tasks_has_a_row_per_task(tmp_path):
     from anyview.sim.tasks import task_names
 

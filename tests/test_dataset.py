@@ -179,6 +179,7 @@ def test_cli_generate_info_view(tmp_path, store):
     assert r.returncode == 2 and "no such dataset" in r.stderr
 
 
+@pytest.mark.slow  # two shards generated and merged (~10 s): make test-slow, and CI, run it
 def test_shards_merge_into_the_unsharded_store(store, tmp_path):
     shards = []
     for i in range(2):

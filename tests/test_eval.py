@@ -59,6 +59,7 @@ def test_expert_through_the_loop_succeeds(tmp_path):
     assert set(saved["per_episode"][0]) >= {"episode", "seed", "success", "steps"}
 
 
+@pytest.mark.slow  # four closed-loop episodes of 70 steps, rendered (~11 s): make test-slow, and CI, run it
 def test_random_policy_scores_about_zero(tmp_path):
     # one worker: the worker-count invariance is test_one_and_two_workers_identical's
     info = evaluate(EvalConfig("random", "pick_cube", episodes=4, workers=1), tmp_path, progress=False)
