@@ -18,14 +18,15 @@ if [ ! -d $s.zarr ]; then
   rm -rf $s.folder; anyview export $s.sim.zarr --format folder --out $s.folder
   anyview import $s.folder --out $s.zarr && rm -rf $s.folder
 fi
+# The method's own overrides go last: the command takes its overrides as one run of words.
 case $METHOD in
-  dp) policy=(--policy dp) ;;
-  cal_dp_lifted) policy=(--policy cal_dp policy.cal_input=lifted policy.cal_lift_encoder=copy policy.cal_mode=from_scratch) ;;
+  dp) policy=dp own=() ;;
+  cal_dp_lifted) policy=cal_dp own=(policy.cal_input=lifted policy.cal_lift_encoder=copy policy.cal_mode=from_scratch) ;;
   *) echo "METHOD must be dp or cal_dp_lifted, not $METHOD" >&2; exit 2 ;;
 esac
 run=$O/$METHOD-$TASK-$SPACE
-anyview train "${policy[@]}" --dataset $s.zarr --out $run --preset cpu --max-steps 6400 threads=${THREADS:-2} \
-  policy.aux_demo_target=next_event policy.aux_demo_frame=base
+anyview train --policy $policy --dataset $s.zarr --out $run --preset cpu --max-steps 6400 threads=${THREADS:-2} \
+  policy.aux_demo_target=next_event policy.aux_demo_frame=base "${own[@]}"
 for seed in ${SEEDS:-200000}; do
   for sp in default wide paper y2; do
     out=$run/eval-$sp-$seed
