@@ -340,6 +340,7 @@ def train_stage(
     policy.train()
     bar = tqdm(total=total, initial=step, desc=desc, unit="step", disable=not (progress and main))
     losses: list[float] = []
+    saved = None  # the step of the last checkpoint this call wrote
     try:
         while step < total:
             epoch, skip = divmod(step, steps_per_epoch)
@@ -379,6 +380,7 @@ def train_stage(
                     losses = []
                 if step % (cfg.last_every or cfg.log_every) == 0 or step == total:
                     checkpoint(last)
+                    saved = step
                 if step % cfg.checkpoint_every == 0:
                     checkpoint(ckdir / f"step_{step}.pt")
                 if on_step is not None:
@@ -391,7 +393,8 @@ def train_stage(
             log.close()
         if tb is not None:
             tb.close()
-    checkpoint(last)
+    if saved != step:  # the loop wrote the last step's checkpoint already, unless it ran no step
+        checkpoint(last)
     if main:
         write_curves(run)
     D.barrier()  # what rank 0 wrote is there before any rank returns (a next stage, a caller's load)
