@@ -10,14 +10,9 @@ set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 source .venv/bin/activate
 export MUJOCO_GL=egl OMP_WAIT_POLICY=PASSIVE
-O=outputs/views
+source docs/results/wide/common.sh
 SPACE=${SPACE:-default} TASK=${TASK:-pick_cube} METHOD=${METHOD:-dp}
-s=$O/${TASK}_${SPACE}_300_64
-if [ ! -d $s.zarr ]; then
-  [ -d $s.sim.zarr ] || anyview generate --task $TASK --episodes 300 --seed 0 --image-size 64 --view-space $SPACE --out $s.sim.zarr --workers 2
-  rm -rf $s.folder; anyview export $s.sim.zarr --format folder --out $s.folder
-  anyview import $s.folder --out $s.zarr && rm -rf $s.folder
-fi
+label_free_store $TASK $SPACE 64
 # The method's own overrides go last: the command takes its overrides as one run of words.
 case $METHOD in
   dp) policy=dp own=() ;;
@@ -25,11 +20,6 @@ case $METHOD in
   *) echo "METHOD must be dp or cal_dp_lifted, not $METHOD" >&2; exit 2 ;;
 esac
 run=$O/$METHOD-$TASK-$SPACE
-anyview train --policy $policy --dataset $s.zarr --out $run --preset cpu --max-steps 6400 threads=${THREADS:-2} \
+anyview train --policy $policy --dataset $store --out $run --preset cpu --max-steps 6400 threads=${THREADS:-2} \
   policy.aux_demo_target=next_event policy.aux_demo_frame=base "${own[@]}"
-for seed in ${SEEDS:-200000}; do
-  for sp in default wide paper y2; do
-    out=$run/eval-$sp-$seed
-    [ -f $out/eval_info.json ] || anyview eval --checkpoint $run --task $TASK --episodes 50 --seed $seed --view-space $sp --workers 2 --videos 2 --out $out
-  done
-done
+eval_spaces $run $TASK ${SEEDS:-200000}

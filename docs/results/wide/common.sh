@@ -1,0 +1,28 @@
+# Sourced by run_top_down.sh and run_baselines.sh, so both make and name their stores one way
+# (the baselines share the 64 px store of the top-down ablation) and evaluate the same cells.
+# Expects the venv active and MUJOCO_GL set.
+O=outputs/views
+
+# label_free_store TASK SPACE SIZE: 300 episodes (seed 0) of TASK from SPACE's cameras at SIZE px,
+# through export and import (no simulator labels), made once; sets $store to its path.
+label_free_store() {
+  local s=$O/${1}_${2}_300_$3
+  if [ ! -d $s.zarr ]; then
+    [ -d $s.sim.zarr ] || anyview generate --task $1 --episodes 300 --seed 0 --image-size $3 --view-space $2 --out $s.sim.zarr --workers 2
+    rm -rf $s.folder; anyview export $s.sim.zarr --format folder --out $s.folder
+    anyview import $s.folder --out $s.zarr && rm -rf $s.folder
+  fi
+  store=$s.zarr
+}
+
+# eval_spaces RUN TASK SEED...: 50 episodes per view space and seed, each skipped once written.
+eval_spaces() {
+  local run=$1 task=$2 seed sp out
+  shift 2
+  for seed in "$@"; do
+    for sp in default wide paper y2; do
+      out=$run/eval-$sp-$seed
+      [ -f $out/eval_info.json ] || anyview eval --checkpoint $run --task $task --episodes 50 --seed $seed --view-space $sp --workers 2 --videos 2 --out $out
+    done
+  done
+}
