@@ -31,8 +31,9 @@ TEST_WORKERS ?= auto
 # --no-loadscope-reorder: keep conftest.py's order (longest files first) instead of xdist's (most tests first).
 XDIST := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
+# --durations=15: every run ends with its 15 slowest tests, so a test that grows is seen where it grows.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow" $(XDIST)
+	$(BIN)/python -m pytest -q -m "not slow" $(XDIST) --durations=15
 
 # Rewrites tests/durations.json (seconds per test file), by which conftest.py starts the longest
 # files first; rerun it when files grow or move.
@@ -51,7 +52,7 @@ test-all: $(STAMP)
 # Only the `slow` tests (the long end-to-end runs: a killed generation, torchrun, the tiny demo,
 # the lifted Cal. DP's two stages); CI runs them after `make test`.
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow $(XDIST)
+	$(BIN)/python -m pytest -q -m slow $(XDIST) --durations=15
 
 # LeRobot 0.4.4, the newest release for Python 3.11, in a venv of its own: its pins (torch<2.11,
 # torchvision<0.26) clash with ours. Only the `lerobot` tests use it (tests/test_lerobot.py: an
