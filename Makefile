@@ -13,6 +13,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@# robosuite's controller kernels are numba functions cached in the venv: compiled on a fresh
+	@# venv's first control step (~15-20 s on 2 cores), then loaded. Compiled here, once, as pip
+	@# compiles .pyc, instead of in each of the first processes that step a simulator.
+	MUJOCO_GL=egl $(BIN)/python -c "from anyview.sim.env import FreeViewEnv; e = FreeViewEnv('lift_cube', images=False); o, _ = e.reset(0); e.step(e.expert.act(o)); e.close()"
 	touch $(STAMP)
 
 install: $(STAMP)
