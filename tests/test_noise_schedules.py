@@ -7,8 +7,6 @@ import torch
 
 from anyview.nn.noise_schedules import DDIMSchedule, DDPMSchedule, squaredcos_betas
 
-diffusers = pytest.importorskip("diffusers")
-
 COMMON = {"beta_schedule": "squaredcos_cap_v2", "clip_sample": True}
 
 
@@ -18,6 +16,9 @@ def same_bits(a: torch.Tensor, b: torch.Tensor) -> bool:
 
 
 def theirs(kind: str, n: int, prediction_type: str):
+    # Imported here, not at the top: diffusers pulls in torch._dynamo (~6 s), which every xdist
+    # worker would otherwise pay while collecting, whether or not it runs these tests.
+    diffusers = pytest.importorskip("diffusers")
     if kind == "ddim":
         return diffusers.DDIMScheduler(num_train_timesteps=n, prediction_type=prediction_type, set_alpha_to_one=True,
                                        steps_offset=0, **COMMON)  # fmt: skip
