@@ -62,3 +62,17 @@ def test_gallery_of_all_tasks_has_a_row_per_task(tmp_path):
     assert r.returncode == 0, r.stderr
     rows = len([t for t in task_names() if t != "lift_cube"])
     assert cv2.imread(str(out)).shape == (rows * 34, 34, 3)
+
+
+def test_every_subcommands_help_formats_cleanly():
+    """argparse %-formats a flag's help but prints a description as written: a "%%" there reached
+    the user as "95%%" (eval, plot-views)."""
+    import argparse
+
+    from anyview.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert len(sub.choices) >= 10
+    for name, parser in sub.choices.items():
+        text = parser.format_help()
+        assert "%%" not in text and "%(" not in text, name

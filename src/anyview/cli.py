@@ -340,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="evaluate a checkpoint closed-loop from unseen viewpoints",
         description="Roll a trained policy out in the simulator: it sees the last n_obs observations and executes "
         "--n-action-steps of each predicted chunk; an episode ends on success, failure or the task's step limit. "
-        "Writes OUT/eval_info.json (per-episode results, success rate with a 95%% Wilson interval), videos of the "
+        "Writes OUT/eval_info.json (per-episode results, success rate with a 95% Wilson interval), videos of the "
         "first --videos episodes with the predicted end-effector path drawn in, and OUT/contact_sheet.png. "
         "Results are identical for any --workers. Background removal (`anyview train --background-removal`) "
         "is part of the checkpoint: evaluation applies the checkpoint's setting, there is no flag for it here.",
@@ -565,7 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="plot success against the camera's distance, azimuth, elevation and field of view",
         description="Bin the episodes of one or more evaluations by where their camera stood (relative to the "
         "workspace centre, as recorded in each episode row of eval_info.json) and plot the success rate per bin with "
-        "its 95%% interval, one line per evaluation; the numbers go to OUT.json beside OUT.",
+        "its 95% interval, one line per evaluation; the numbers go to OUT.json beside OUT.",
     )
     s.add_argument("evals", nargs="+", metavar="EVAL[=LABEL]", help="an eval folder (or its eval_info.json), optionally "
                    "with a label for the legend, e.g. outputs/eval_wide=pm_dp")  # fmt: skip
