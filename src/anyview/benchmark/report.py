@@ -131,7 +131,9 @@ def plot_table(t: Table, root: Path, path: Path) -> Path | None:
         err = np.clip(np.array(
             [[v["pc_success"] - v["ci95_low"], v["ci95_high"] - v["pc_success"]] if v else [0, 0] for v in vals]
         ).T, 0, None)
-        bars = ax.bar(pos, h, width, yerr=err, capsize=2, label=r)
+        # yerr as lists: matplotlib reads a (2, 1) array (a one-column table) as an array where it
+        # wants a number, which NumPy deprecates (and will refuse).
+        bars = ax.bar(pos, h, width, yerr=err.tolist(), capsize=2, label=r)
         paper = [t.paper.get((r, c), np.nan) for c in t.cols]
         if not all(np.isnan(paper)):
             ax.plot(pos, paper, "D", mfc="none", color=bars.patches[0].get_facecolor(), ms=5)
