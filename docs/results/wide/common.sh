@@ -8,9 +8,12 @@ O=outputs/views
 label_free_store() {
   local s=$O/${1}_${2}_300_$3
   if [ ! -d $s.zarr ]; then
-    [ -d $s.sim.zarr ] || anyview generate --task $1 --episodes 300 --seed 0 --image-size $3 --view-space $2 --out $s.sim.zarr --workers 2
-    rm -rf $s.folder; anyview export $s.sim.zarr --format folder --out $s.folder
-    anyview import $s.folder --out $s.zarr && rm -rf $s.folder
+    # A killed generation leaves a partial store: resume it (a whole one returns at once) rather
+    # than export what is there. The import lands under another name and is renamed when whole.
+    anyview generate --task $1 --episodes 300 --seed 0 --image-size $3 --view-space $2 --out $s.sim.zarr --workers 2 \
+      $([ -d $s.sim.zarr ] && echo --resume)
+    rm -rf $s.folder $s.part.zarr; anyview export $s.sim.zarr --format folder --out $s.folder
+    anyview import $s.folder --out $s.part.zarr && mv $s.part.zarr $s.zarr && rm -rf $s.folder
   fi
   store=$s.zarr
 }
