@@ -1,7 +1,8 @@
-# Sourced by run_top_down.sh and run_baselines.sh, so both make and name their stores one way
+# Sourced by run_top_down.sh, run_baselines.sh and publish_run.sh, so all make and name their stores one way
 # (the baselines share the 64 px store of the top-down ablation) and evaluate the same cells.
 # Expects the venv active and MUJOCO_GL set.
 O=outputs/views
+SPACES="default wide paper y2"  # the view spaces every run is evaluated on (and published from)
 
 # label_free_store TASK SPACE SIZE: 300 episodes (seed 0) of TASK from SPACE's cameras at SIZE px,
 # through export and import (no simulator labels), made once; sets $store to its path.
@@ -23,7 +24,7 @@ eval_spaces() {
   local run=$1 task=$2 seed sp out
   shift 2
   for seed in "$@"; do
-    for sp in default wide paper y2; do
+    for sp in $SPACES; do
       out=$run/eval-$sp-$seed
       [ -f $out/eval_info.json ] || anyview eval --checkpoint $run --task $task --episodes 50 --seed $seed --view-space $sp --workers 2 --videos 2 --out $out
     done

@@ -8,22 +8,27 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
+from anyview.geometry import depth_from_mm
 from anyview.nn.point_maps import point_map
 from anyview.nn.top_down_view import top_down_cells, top_down_view
 from anyview.sim.env import FreeViewEnv
 
 HERE = Path("docs/results/wide")
-rows = json.loads((HERE / "pm_dp-pick_cube-default-top_down/eval-wide-200000/eval_info.json").read_text())["per_episode"]
-env = FreeViewEnv("pick_cube", image_size=128, view_space="wide")
-lo, hi, size = torch.tensor([0.3, -0.3, -0.112]), torch.tensor([0.8, 0.3, 0.25]), 64  # the run's box and view size
+RUN = HERE / "pm_dp-pick_cube-default-top_down"
+rows = json.loads((RUN / "eval-wide-200000/eval_info.json").read_text())["per_episode"]
+cfg = yaml.safe_load((RUN / "config.yaml").read_text())
+extra = cfg["policy"]["extra"]  # the run's own box and view size (its fill is top_down_view's default, 2)
+lo, hi, size = torch.tensor(extra["pm_box_lo"]), torch.tensor(extra["pm_box_hi"]), extra["pm_view_size"]
+env = FreeViewEnv("pick_cube", image_size=cfg["policy"]["image_size"], view_space="wide")
 (x0, y0), cell = top_down_cells(lo, hi, size)
 out = []
 for r in rows:
     obs, _ = env.reset(r["seed"])
     seen, cube = [], []
     for _ in range(40):
-        depth = torch.as_tensor(obs["depth"].astype(np.float32) / 1000.0)[None, None]  # uint16 mm
+        depth = torch.as_tensor(depth_from_mm(obs["depth"]))[None, None]
         xyz, ok = point_map(depth, torch.as_tensor(obs["intrinsics"])[None], torch.as_tensor(obs["calib"])[None])
         rgb = torch.as_tensor(obs["rgb"]).permute(2, 0, 1)[None].float()
         _, vxyz, vok = top_down_view(rgb, xyz, ok, lo, hi, size)

@@ -6,15 +6,18 @@
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 source .venv/bin/activate
-run=$1 seed=${2:-200000} src=outputs/views/$1 dst=docs/results/wide/$1
+source docs/results/wide/common.sh
+run=$1 seed=${2:-200000} src=$O/$1 dst=docs/results/wide/$1
 mkdir -p $dst
 cp $src/config.yaml $src/loss_curve.png $dst/
 evals=()
-for sp in default wide paper y2; do
+for sp in $SPACES; do
   e=$src/eval-$sp-$seed
   [ -f $e/eval_info.json ] || continue
   mkdir -p $dst/eval-$sp-$seed
   cp $e/eval_info.json $e/contact_sheet.png $dst/eval-$sp-$seed/
   evals+=("$e=$sp")
 done
-[ ${#evals[@]} -gt 0 ] && anyview plot-views "${evals[@]}" --out $dst/views.png
+if [ ${#evals[@]} -gt 0 ]; then
+  anyview plot-views "${evals[@]}" --out $dst/views.png
+fi
