@@ -17,7 +17,7 @@ from policy_helpers import TINY_DIFFUSION, fit_one_batch, predict, tiny_normaliz
 from anyview import geometry as geo
 from anyview.errors import BadConfigError
 from anyview.nn.point_maps import point_map
-from anyview.nn.top_down_view import top_down_cells, top_down_view
+from anyview.nn.top_down_view import cast_shadows, top_down_cells, top_down_view
 from anyview.policies import make_policy
 from anyview.sim.camera import Camera
 from anyview.sim.env import FreeViewEnv
@@ -179,6 +179,95 @@ def test_pm_dp_takes_the_top_down_view_at_its_own_size_and_refuses_bad_settings(
         ({"pm_view": "top_down", "pm_view_size": 24.5}, {}, "whole number"),
         ({"pm_view": "top_down", "pm_view_fill": True}, {}, "pm_view_fill"),
         ({"pm_view": "top_down", "pm_view_fill": 9}, {}, "pm_view_fill"),
+        ({"pm_view": "top_down", "pm_view_shadow": 1.5}, {}, "pm_view_shadow"),
+        ({"pm_view": "workspace", "pm_view_shadow": 0.5}, {}, "shades the top_down view"),
     ):
         with pytest.raises(BadConfigError, match=msg):
             _policy(extra, **kw)
+
+
+def _block_view(size: int = 16, cell: float = 0.01, height: float = 0.05, cols: tuple[int, int] = (6, 8)):
+    """A flat table (z 0) of ``size`` x ``size`` cells with a block of ``height`` at rows 6-7 and
+    columns ``cols`` (from, to), as a top-down view: each cell's point at its centre, grey = 10 +
+    its index."""
+    r, c = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+    z = torch.zeros(size, size)
+    z[6:8, cols[0] : cols[1]] = height
+    xyz = torch.stack([-(r + 0.5) * cell, -(c + 0.5) * cell, z])[None].float()
+    rgb = (10 + r * size + c).clamp(max=255).to(torch.uint8).expand(3, -1, -1)[None].contiguous()
+    return rgb, xyz, torch.ones(1, 1, size, size, dtype=torch.bool)
+
+
+def test_shadows_hide_what_a_second_camera_would_not_see():
+    """A camera in front (+x, i.e. towards row 0) at 45 deg: a 5 cm block on 1 cm cells hides the
+    5 cells behind it (rows 8-12; the cell at 5 cells rises 5 cm, which the tolerance keeps out
+    of the shadow, so rows 8-11) and nothing in front of it or beside it."""
+    rgb, xyz, valid = _block_view()
+    a, e = torch.tensor([0.0]), torch.tensor([np.pi / 4])
+    out_rgb, out_xyz, ok = cast_shadows(rgb, xyz, valid, 0.01, a, e, fill=0)
+    hidden = (~ok[0, 0]).nonzero().tolist()
+    assert hidden == [[r, c] for r in range(8, 12) for c in (6, 7)], hidden
+    assert (out_rgb[0][:, ~ok[0, 0]] == 0).all() and (out_xyz[0][:, ~ok[0, 0]] == 0).all()
+    assert torch.equal(out_xyz[0][:, ok[0, 0]], xyz[0][:, ok[0, 0]])  # the rest as it was
+    # lower: longer shadows (at 30 deg the ray rises 5.8 mm a cell: 7 cells behind row 7 stay
+    # under the block's 5 cm by more than the tolerance, the 8th does not)
+    ok30 = cast_shadows(rgb, xyz, valid, 0.01, a, torch.tensor([np.pi / 6]), fill=0)[2]
+    assert sorted({r for r, _ in (~ok30[0, 0]).nonzero().tolist()}) == list(range(8, 15))
+    # from the robot's left (+y, azimuth 90 deg: towards column 0) the shadow falls on columns 8+
+    ok_left = cast_shadows(rgb, xyz, valid, 0.01, torch.tensor([np.pi / 2]), e, fill=0)[2]
+    assert {c for _, c in (~ok_left[0, 0]).nonzero().tolist()} == set(range(8, 12))
+    # a link hovering 20 cm over the table casts none: a camera sees under it, a height map cannot tell
+    assert cast_shadows(*_block_view(height=0.2), 0.01, a, e, fill=0)[2].all()
+    # a flat table casts none, from anywhere
+    flat = _block_view(height=0.0)
+    for az in (0.0, 1.0, -2.5):
+        assert cast_shadows(*flat, 0.01, torch.tensor([az]), torch.tensor([0.2]), fill=0)[2].all()
+
+
+def test_shadows_are_filled_as_far_as_asked_from_the_views_own_points():
+    # a wall of 12 columns seen from the front at 30 deg: its shadow (rows 8-14, columns 2-13) is
+    # filled from its edges inwards, one cell a pass (the wall above it, the table around it)
+    rgb, xyz, valid = _block_view(cols=(2, 14))
+    a, e = torch.tensor([0.0]), torch.tensor([np.pi / 6])
+    assert (~cast_shadows(rgb, xyz, valid, 0.01, a, e, fill=0)[2]).sum() == 7 * 12
+    _, out_xyz, ok = cast_shadows(rgb, xyz, valid, 0.01, a, e, fill=1)
+    hidden = (~ok[0, 0]).nonzero().tolist()
+    assert hidden == [[r, c] for r in range(9, 14) for c in range(3, 13)], hidden
+    # row 8's cells took their highest neighbour: a wall cell (5 cm), one of the view's points
+    assert (out_xyz[0, 2, 8, 2:14] == 0.05).all()
+    hidden2 = (~cast_shadows(rgb, xyz, valid, 0.01, a, e, fill=2)[2][0, 0]).nonzero().tolist()
+    assert hidden2 == [[r, c] for r in range(10, 13) for c in range(4, 12)], hidden2
+    pts = xyz[0].flatten(1).T
+    for p in out_xyz[0][:, ok[0, 0]].T:
+        assert (pts == p).all(1).any()
+    # an original hole stays a hole and is not filled (its frame's fill already ran)
+    valid2 = valid.clone()
+    valid2[0, 0, 0, 0] = False
+    assert not cast_shadows(rgb, xyz, valid2, 0.01, a, e, fill=2)[2][0, 0, 0, 0]
+
+
+def test_pm_dp_shadows_only_in_training_and_one_camera_per_sample():
+    extra = {"pm_view": "top_down", "pm_view_size": 24, "pm_view_shadow": 1.0}
+    batch = _batch(b=2)
+    plain = _policy({"pm_view": "top_down", "pm_view_size": 24})
+    enc, enc0 = _policy(extra).obs_encoder.frame_encoder, plain.obs_encoder.frame_encoder
+    assert enc.frames_per_sample == plain.config.n_obs  # the tiny config encodes every frame
+    rgb, depth = batch["rgb"].flatten(0, 1), batch["depth"].flatten(0, 1)
+    intr, calib = (batch[k].repeat_interleave(2, 0) for k in ("intrinsics", "calib"))
+    view = enc0.frame_view(rgb, depth, intr, calib)
+    # in eval: as without it
+    same = enc.preprocess(rgb, depth, intr, calib, view=view)
+    assert torch.equal(same, enc0.preprocess(rgb, depth, intr, calib, view=view))
+    # in training: a sample's frames share one virtual camera (8 samples of a table with a 9 cm
+    # block, each sample's two frames alike), and the samples' cameras differ
+    twin = tuple(t.repeat(16, 1, 1, 1) for t in _block_view(size=24, cell=0.025, height=0.09, cols=(6, 18)))
+    enc.train()
+    torch.manual_seed(3)
+    s_rgb, _, s_ok = enc._shadowed(*twin)
+    assert all(torch.equal(s_ok[i], s_ok[i + 1]) and torch.equal(s_rgb[i], s_rgb[i + 1]) for i in range(0, 16, 2))
+    assert s_ok.sum() < twin[2].sum()  # something was hidden
+    assert len({tuple(s_ok[i].flatten().tolist()) for i in range(0, 16, 2)}) > 2
+    torch.manual_seed(3)
+    assert torch.equal(enc._shadowed(*twin)[2], s_ok)  # torch's global RNG: a seeded run repeats
+    with pytest.raises(ValueError, match="whole samples"):
+        enc._shadowed(*(t[:3] for t in twin))

@@ -29,7 +29,9 @@ it is, as for the STN baselines), e.g. ``anyview train --policy pm_dp ... policy
   looking straight down on the workspace box (:mod:`anyview.nn.top_down_view`; each cell its
   highest point, ``pm_view_fill`` (2) passes filling empty cells from their neighbours): every
   camera, from the front or the side, low or steep, then shows the table from the same place,
-  with holes where it saw nothing; ``camera`` keeps the camera's own framing. ``pm_view_size``
+  with holes where it saw nothing (``pm_view_shadow`` p, training only: that share of the samples
+  also lose what a random second camera would not see, :func:`anyview.nn.top_down_view.cast_shadows`,
+  so that the policy meets occlusions from directions its cameras never took); ``camera`` keeps the camera's own framing. ``pm_view_size``
   (unset: the frame's own side) is the side of the workspace and top-down views in pixels, so a
   larger frame (a 128 px store) can feed the network the same 64 px input with more detail in it.
 - ``pm_anchor`` (``none``): ``gripper`` asks the first keypoint to sit on the gripper as the
@@ -60,7 +62,7 @@ DEPTH_SOURCES = ("sensor", "plane")
 VIEWS = ("camera", "workspace", "top_down")
 ANCHORS = ("none", "gripper")
 PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, **POINT_MAP_DEFAULTS, "pm_depth": "sensor",
-                     "pm_view": "camera", "pm_view_margin": 1.1, "pm_view_size": None, "pm_view_fill": 2,
+                     "pm_view": "camera", "pm_view_margin": 1.1, "pm_view_size": None, "pm_view_fill": 2, "pm_view_shadow": 0.0,
                      "pm_anchor": "none", "pm_anchor_weight": 1.0}  # fmt: skip
 ENCODERS = ("small_cnn", "resnet18_gn")
 
@@ -85,6 +87,7 @@ class PointMapSettings:
     view_fill: int = 2
     anchor: str = "none"
     anchor_weight: float = 1.0
+    view_shadow: float = 0.0  # training only: the share of samples whose top-down views get a virtual camera's shadows
 
     @property
     def uv(self) -> bool:
@@ -139,6 +142,11 @@ class PointMapSettings:
         fill = s["pm_view_fill"]
         if isinstance(fill, bool) or not isinstance(fill, int) or not 0 <= fill <= 8:
             raise BadConfigError(f"policy.extra.pm_view_fill must be a whole number in 0..8, got {fill!r}")
+        shadow = number(s["pm_view_shadow"])
+        if not 0.0 <= shadow <= 1.0:
+            raise BadConfigError(f"policy.extra.pm_view_shadow must be a number in [0, 1], got {s['pm_view_shadow']!r}")
+        if shadow > 0 and s["pm_view"] != "top_down":
+            raise BadConfigError(f"policy.extra.pm_view_shadow shades the top_down view; pm_view is {s['pm_view']}")
         if s["pm_anchor"] not in ANCHORS:
             raise BadConfigError(f"policy.extra.pm_anchor must be one of {', '.join(ANCHORS)}, got {s['pm_anchor']!r}")
         anchor_weight = number(s["pm_anchor_weight"])
@@ -149,4 +157,4 @@ class PointMapSettings:
                 "policy.extra.pm_anchor=gripper excludes pm_relative and calib_noise (train with calib_error)"
             )
         return cls(s["pm_keypoints"], s["pm_relative"], lo, hi, clip, s["pm_depth"], plane_z, s["pm_view"], margin,
-                   view_size, fill, s["pm_anchor"], anchor_weight)  # fmt: skip
+                   view_size, fill, s["pm_anchor"], anchor_weight, shadow)  # fmt: skip

@@ -28,6 +28,8 @@ DDPM objective, sampled with DDIM or DDPM.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -50,7 +52,7 @@ from anyview.nn.encoders import (
     shift_intrinsics,
 )
 from anyview.nn.point_maps import expected_points, expected_uv, pool_point_map, scale_points_
-from anyview.nn.top_down_view import top_down_view
+from anyview.nn.top_down_view import SHADOW_ELEVATION_DEG, cast_shadows, top_down_cells, top_down_view
 from anyview.nn.workspace_view import workspace_view
 from anyview.policies.base import PolicyConfig
 from anyview.policies.dp.modeling import DiffusionPolicy
@@ -151,6 +153,10 @@ class PointMapEncoder(nn.Module):
         self.depth_source, self.plane_z = settings.depth, float(settings.plane_z)
         self.view, self.view_margin = settings.view, float(settings.view_margin)
         self.view_size, self.view_fill = settings.view_size, int(settings.view_fill)
+        self.view_shadow = float(settings.view_shadow)
+        # Frames per sample, in the order the observation encoder flattens them: a sample's frames
+        # come from one camera, so they share one virtual camera's shadows (``pm_view_shadow``).
+        self.frames_per_sample = 1
         self.out_dim: int = int(backbone.out_dim)
         self.register_buffer("box_lo", torch.tensor(settings.box_lo, dtype=torch.float32), persistent=False)
         self.register_buffer("box_hi", torch.tensor(settings.box_hi, dtype=torch.float32), persistent=False)
@@ -218,12 +224,40 @@ class PointMapEncoder(nn.Module):
         size = self.view_size
         if size is not None and (rgb.shape[-2:] != (size, size) or xyz.shape[-2:] != (size, size)):
             raise ValueError(f"the view is {tuple(rgb.shape[-2:])}, not pm_view_size {size}")
+        if self.training and self.view_shadow > 0 and self.view == "top_down":
+            rgb, xyz, valid = self._shadowed(rgb, xyz, valid)
         if self.crop is not None:
             corners = self.crop.windows(*rgb.shape[:1], *rgb.shape[-2:])
             rgb, xyz, valid = (self.crop.crop_at(t, corners) for t in (rgb, xyz, valid))
         x = self._with_rgb(rgb)
         x[:, 3:6].copy_(xyz)
         return self._with_points(x, valid, origin)
+
+    def _shadowed(self, rgb: Tensor, xyz: Tensor, valid: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Training's ``pm_view_shadow``: each sample, with that probability, has its top-down
+        views seen by a second, virtual camera too (:func:`~anyview.nn.top_down_view.cast_shadows`),
+        from any azimuth and an elevation in ``SHADOW_ELEVATION_DEG``, drawn from torch's global RNG
+        as the crop is; what that camera would not see is emptied. The other samples pass as
+        they are."""
+        k = self.frames_per_sample
+        if len(rgb) % k:
+            raise ValueError(f"{len(rgb)} frames are not whole samples of {k}")
+        b = len(rgb) // k
+        chosen = torch.rand(b) < self.view_shadow
+        lo, hi = (math.radians(d) for d in SHADOW_ELEVATION_DEG)
+        azimuth = (torch.rand(b) * 2 - 1) * math.pi
+        elevation = lo + torch.rand(b) * (hi - lo)
+        if not chosen.any():
+            return rgb, xyz, valid
+        frames = (torch.nonzero(chosen)[:, 0, None] * k + torch.arange(k)).flatten().to(rgb.device)
+        cell = top_down_cells(self.box_lo, self.box_hi, rgb.shape[-1])[1]
+        shadowed = cast_shadows(rgb[frames], xyz[frames], valid[frames], cell,
+                                azimuth[chosen].repeat_interleave(k), elevation[chosen].repeat_interleave(k),
+                                self.view_fill)  # fmt: skip
+        out = [t.clone() for t in (rgb, xyz, valid)]
+        for o, t in zip(out, shadowed):
+            o[frames] = t.to(o.dtype)
+        return out[0], out[1], out[2]
 
     def _with_rgb(self, rgb: Tensor) -> Tensor:
         """A new backbone input [N,7,h,w] with its normalised RGB written; the caller writes the
@@ -322,6 +356,7 @@ def make_point_map_encoder(config: PolicyConfig, settings: PointMapSettings) -> 
         backbone = PointMapResNet(config.encoder_dim, settings.uv, anchor=anchor)
     crop = CropAugment(config.crop) if config.crop else None
     frame = PointMapEncoder(backbone, settings, crop)
+    frame.frames_per_sample = n_images
     state_mlp = StateMLP(config.state_dim, config.state_embed_dim, config.state_embed_dim)
     return PointMapObsEncoder(frame, state_mlp, config.n_obs, n_images, BackgroundRemoval.from_config(config))
 
