@@ -85,9 +85,16 @@ def top_down_view(
     best = best[:, :cells].view(n, 1, size, size)
     best = _fill_from_highest(best, fill)
     ok = best >= 0
-    take = (best.clamp_min(0) % pixels).flatten(1)  # [N, size*size]: each cell's source pixel
-    out_xyz = xyz.flatten(2).gather(2, take[:, None].expand(-1, 3, -1)).view(n, 3, size, size)
-    out_rgb = rgb.flatten(2).gather(2, take[:, None].expand(-1, rgb.shape[1], -1)).view(n, rgb.shape[1], size, size)
+    return _take_points(rgb, xyz, best.clamp_min(0) % pixels, ok)
+
+
+def _take_points(rgb: Tensor, xyz: Tensor, take: Tensor, ok: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Each cell's point [N,C,s,s] from the source pixels ``take`` [N,1,s,s] (flat indices into
+    rgb's and xyz's last two dimensions), 0 where ``ok`` [N,1,s,s] is false; and ``ok``."""
+    n, _, s, _ = take.shape
+    flat = take.flatten(1)[:, None]
+    out_xyz = xyz.flatten(2).gather(2, flat.expand(-1, 3, -1)).view(n, 3, s, s)
+    out_rgb = rgb.flatten(2).gather(2, flat.expand(-1, rgb.shape[1], -1)).view(n, rgb.shape[1], s, s)
     return out_rgb * ok.to(out_rgb.dtype), out_xyz * ok.to(out_xyz.dtype), ok
 
 
@@ -183,11 +190,5 @@ def cast_shadows(
     lowest = zc[keep].min() if keep.any() else torch.tensor(0.0, device=dev)
     level = ((zc - lowest) / _Z_STEP).clamp(0, 2**40).long()
     key = torch.where(keep, level * cells + torch.arange(cells, device=dev).view(1, s, s), -1)[:, None]
-    key = _fill_from_highest(key, fill, new[:, None])[:, 0]
-    src = torch.where(key >= 0, key % cells, -1)
-    seen = src >= 0
-    take = src.clamp_min(0).flatten(1)
-    out_xyz = xyz.flatten(2).gather(2, take[:, None].expand(-1, 3, -1)).view_as(xyz)
-    out_rgb = rgb.flatten(2).gather(2, take[:, None].expand(-1, rgb.shape[1], -1)).view_as(rgb)
-    m = seen[:, None]
-    return out_rgb * m.to(out_rgb.dtype), out_xyz * m.to(out_xyz.dtype), m
+    key = _fill_from_highest(key, fill, new[:, None])
+    return _take_points(rgb, xyz, key.clamp_min(0) % cells, key >= 0)

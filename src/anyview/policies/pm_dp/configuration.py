@@ -29,9 +29,10 @@ it is, as for the STN baselines), e.g. ``anyview train --policy pm_dp ... policy
   looking straight down on the workspace box (:mod:`anyview.nn.top_down_view`; each cell its
   highest point, ``pm_view_fill`` (2) passes filling empty cells from their neighbours): every
   camera, from the front or the side, low or steep, then shows the table from the same place,
-  with holes where it saw nothing (``pm_view_shadow`` p, training only: that share of the samples
-  also lose what a random second camera would not see, :func:`anyview.nn.top_down_view.cast_shadows`,
-  so that the policy meets occlusions from directions its cameras never took); ``camera`` keeps the camera's own framing. ``pm_view_size``
+  with holes where it saw nothing (``pm_view_shadow`` p, training only: that share of the
+  samples also lose what a random second camera would not see,
+  :func:`anyview.nn.top_down_view.cast_shadows`, so that the policy meets occlusions from
+  directions its cameras never took); ``camera`` keeps the camera's own framing. ``pm_view_size``
   (unset: the frame's own side) is the side of the workspace and top-down views in pixels, so a
   larger frame (a 128 px store) can feed the network the same 64 px input with more detail in it.
 - ``pm_anchor`` (``none``): ``gripper`` asks the first keypoint to sit on the gripper as the
@@ -62,8 +63,8 @@ DEPTH_SOURCES = ("sensor", "plane")
 VIEWS = ("camera", "workspace", "top_down")
 ANCHORS = ("none", "gripper")
 PM_DEFAULTS: dict = {"pm_keypoints": "xyz", "pm_relative": False, **POINT_MAP_DEFAULTS, "pm_depth": "sensor",
-                     "pm_view": "camera", "pm_view_margin": 1.1, "pm_view_size": None, "pm_view_fill": 2, "pm_view_shadow": 0.0,
-                     "pm_anchor": "none", "pm_anchor_weight": 1.0}  # fmt: skip
+                     "pm_view": "camera", "pm_view_margin": 1.1, "pm_view_size": None, "pm_view_fill": 2,
+                     "pm_view_shadow": 0.0, "pm_anchor": "none", "pm_anchor_weight": 1.0}  # fmt: skip
 ENCODERS = ("small_cnn", "resnet18_gn")
 
 

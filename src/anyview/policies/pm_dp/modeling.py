@@ -144,7 +144,9 @@ class PointMapEncoder(nn.Module):
     """rgb uint8 [N,3,H,W] + depth metres [N,1,H,W] + intrinsics [N,4] + calib [N,7] (+ origin
     [N,3] when relative) -> features [N, out_dim]."""
 
-    def __init__(self, backbone: nn.Module, settings: PointMapSettings, crop: CropAugment | None = None) -> None:
+    def __init__(
+        self, backbone: nn.Module, settings: PointMapSettings, crop: CropAugment | None = None, frames_per_sample: int = 1
+    ) -> None:
         super().__init__()
         self.backbone = backbone
         self.crop = crop
@@ -156,7 +158,7 @@ class PointMapEncoder(nn.Module):
         self.view_shadow = float(settings.view_shadow)
         # Frames per sample, in the order the observation encoder flattens them: a sample's frames
         # come from one camera, so they share one virtual camera's shadows (``pm_view_shadow``).
-        self.frames_per_sample = 1
+        self.frames_per_sample = int(frames_per_sample)
         self.out_dim: int = int(backbone.out_dim)
         self.register_buffer("box_lo", torch.tensor(settings.box_lo, dtype=torch.float32), persistent=False)
         self.register_buffer("box_hi", torch.tensor(settings.box_hi, dtype=torch.float32), persistent=False)
@@ -355,8 +357,7 @@ def make_point_map_encoder(config: PolicyConfig, settings: PointMapSettings) -> 
     else:
         backbone = PointMapResNet(config.encoder_dim, settings.uv, anchor=anchor)
     crop = CropAugment(config.crop) if config.crop else None
-    frame = PointMapEncoder(backbone, settings, crop)
-    frame.frames_per_sample = n_images
+    frame = PointMapEncoder(backbone, settings, crop, frames_per_sample=n_images)
     state_mlp = StateMLP(config.state_dim, config.state_embed_dim, config.state_embed_dim)
     return PointMapObsEncoder(frame, state_mlp, config.n_obs, n_images, BackgroundRemoval.from_config(config))
 
