@@ -2,6 +2,7 @@
 alone (rounded to float16 by default), its provenance, and clear refusals of bad input."""
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -59,3 +60,17 @@ def test_release_refuses_bad_input_with_one_line(run, tmp_path):
     assert not (tmp_path / "out").exists() and not (tmp_path / "out2").exists()
     r = anyview("release", "--checkpoint", tmp_path / "none", "--out", tmp_path / "o")
     assert r.returncode != 0 and r.stderr.count("\n") == 1 and "no checkpoint at" in r.stderr
+
+
+@pytest.mark.parametrize("folder", sorted(p.name for p in (Path(__file__).parents[1] / "releases").iterdir() if p.is_dir()))
+def test_shipped_releases_load_as_their_release_json_says(folder):
+    """Each folder under releases/ loads as a checkpoint, is the size and policy its release.json
+    names, and holds the task its README's command evaluates."""
+    root = Path(__file__).parents[1] / "releases" / folder
+    meta = json.loads((root / "release.json").read_text())
+    assert (root / "policy.pt").stat().st_size == meta["size_bytes"]
+    rel = load_checkpoint(root)
+    assert rel["policy_config"]["policy"] == meta["policy"] and rel["step"] == meta["step"] and rel["data"]["task"] == meta["task"]
+    assert all(v.dtype == torch.float16 for v in rel["model"].values() if v.is_floating_point())
+    assert f"--checkpoint releases/{folder} --task {meta['task']}" in (root / "README.md").read_text()
+    load_policy(root)  # builds the network and takes the weights, strictly
