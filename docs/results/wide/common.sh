@@ -4,14 +4,15 @@
 O=outputs/views
 SPACES="default wide paper y2"  # the view spaces every run is evaluated on (and published from)
 
-# label_free_store TASK SPACE SIZE: 300 episodes (seed 0) of TASK from SPACE's cameras at SIZE px,
-# through export and import (no simulator labels), made once; sets $store to its path.
+# label_free_store TASK SPACE SIZE [EPISODES]: EPISODES (300) episodes (seed 0) of TASK from SPACE's
+# cameras at SIZE px, through export and import (no simulator labels), made once; sets $store to its
+# path. A larger store's first 300 episodes are the 300-episode store's (the same seeds).
 label_free_store() {
-  local s=$O/${1}_${2}_300_$3
+  local n=${4:-300} s=$O/${1}_${2}_${4:-300}_$3
   if [ ! -d $s.zarr ]; then
     # A killed generation leaves a partial store: resume it (a whole one returns at once) rather
     # than export what is there. The import lands under another name and is renamed when whole.
-    anyview generate --task $1 --episodes 300 --seed 0 --image-size $3 --view-space $2 --out $s.sim.zarr --workers 2 \
+    anyview generate --task $1 --episodes $n --seed 0 --image-size $3 --view-space $2 --out $s.sim.zarr --workers 2 \
       $([ -d $s.sim.zarr ] && echo --resume)
     rm -rf $s.folder $s.part.zarr; anyview export $s.sim.zarr --format folder --out $s.folder
     anyview import $s.folder --out $s.part.zarr && mv $s.part.zarr $s.zarr && rm -rf $s.folder
