@@ -60,7 +60,7 @@ def test_hashes_ignore_how_jobs_run_and_suites_share_jobs():
     assert ja.hash == jb.hash and jb.argv(Path("B"))[-1] == "threads=1" and "threads=1" not in ja.argv(Path("B"))
     assert a.dataset("pick_cube").hash != a.dataset("pick_cube", episodes=50).hash
     t2 = closure([c.job for t in build_suite("table2", "cpu", ["pick_cube"], ["dp", "cal_dp"]) for c in t.cells])
-    noise = closure([c.job for t in build_suite("calib_noise", "cpu", ["pick_cube"]) for c in t.cells])
+    noise = closure([c.job for t in build_suite("calib_noise", "cpu", ["pick_cube"], ["cal_dp"]) for c in t.cells])
     shared = {j.hash for j in t2} & {j.hash for j in noise}
     # the store, DP (= Cal. DP's stage 1), Cal. DP without training noise, and its noise-free evaluation
     assert len(shared) == 4
@@ -181,7 +181,7 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, jobs_in_process, tmp_path
     assert [x["kind"] for x in resumed["ran"]] == ["eval"]
 
     # Another suite in the same folder reuses the store, DP, Cal. DP and its noise-free evaluation.
-    dry = run_benchmark("calib_noise", tiny, root, tasks=["lift_cube"], workers=1, dry_run=True, progress=False)
+    dry = run_benchmark("calib_noise", tiny, root, tasks=["lift_cube"], methods=["cal_dp"], workers=1, dry_run=True, progress=False)
     assert dry["jobs"] == 20 and dry["todo"] == 16
 
 
@@ -306,6 +306,50 @@ def test_a_run_trained_with_another_preset_is_flagged(tmp_path, monkeypatch):
     J._write_json(run.marker(root), {"status": "done"})  # recorded before the digest existed
     assert J.stale_presets([run], root) == []
     assert J.preset_digest("no_such_preset") is None
+
+
+def test_calib_noise_tables_cover_every_calibration_user():
+    """Tables 9-11 for the paper's twin, the lifted twin and pm_dp (issue 34): the twin's noise in
+    its stage 2 on the noise-free DP, a one-stage method's over its whole training; the
+    noise-free runs are table2's, and only the paper's twin carries the paper's numbers."""
+    tables = build_suite("calib_noise", "cpu", ["push_stick"])
+    assert len(tables) == 9 and all(t.rows == ["0", "0.05", "0.1", "0.2", "0.5"] for t in tables)
+    runs = {t.title: {c.job.deps[0] for c in t.cells} for t in tables}
+    assert all(len(r) == 1 for r in runs.values())  # one training per table, five test noises
+    run = {t.title: next(iter(runs[t.title])) for t in tables}
+    by = lambda m: [run[t.title] for t in tables if t.cells[0].fields["method"] == m]
+    twin, lifted, pm = by("cal_dp"), by("cal_dp_lifted_scratch"), by("pm_dp")
+    assert [r.config["overrides"][-1] for r in twin[1:]] == ["policy.calib_noise=0.01", "policy.calib_noise=0.1"]
+    assert len({r.deps[1].hash for r in twin}) == 1 and all("calib_noise" not in str(r.deps[1].config) for r in twin)
+    for r in (lifted, pm):
+        assert [sum("policy.calib_noise" in o for o in x.config["overrides"]) for x in r] == [0, 1, 1]
+        assert "policy.calib_noise=0.1" in r[2].config["overrides"] and len(r[2].deps) == 1  # one stage
+    t2 = {c.job.deps[0].hash for t in build_suite("table2", "cpu", ["push_stick"], ["pm_dp", "cal_dp_lifted_scratch", "cal_dp"]) for c in t.cells}
+    assert {r.hash for r in (twin[0], lifted[0], pm[0])} == t2 & {r.hash for r in run.values()}
+    cells = {t.title: {(c.row, c.col): c.job.config["calib_noise"] for c in t.cells} for t in tables}
+    assert all(v[("0.2", "push_stick")] == 0.2 for v in cells.values())
+    assert [bool(t.paper) for t in tables] == [True, True, True, False, False, False, False, False, False]
+    assert tables[1].paper[("0.05", "push_stick")] == 78
+
+
+def test_eval_seed_makes_other_evaluations_of_the_same_trainings(tmp_path):
+    """--eval-seed 200000 (the test seeds): the same stores and trainings as the development
+    seeds' suite, evaluations of their own that start at that seed; a negative seed is refused."""
+    dev = {c.job for t in build_suite("table2", "cpu", ["pick_cube"], ["pm_dp"]) for c in t.cells}
+    test = {c.job for t in build_suite("table2", "cpu", ["pick_cube"], ["pm_dp"], eval_seed=200_000) for c in t.cells}
+    (d,), (e,) = dev, test
+    assert d.config["seed"] == 100_000 and e.config["seed"] == 200_000 and d.hash != e.hash
+    assert e.deps[0].hash == d.deps[0].hash and "--seed 200000" in e.command(tmp_path)
+    with pytest.raises(AnyviewError, match="--eval-seed must be >= 0"):
+        build_suite("table2", "cpu", ["pick_cube"], ["pm_dp"], eval_seed=-1)
+    r = run_benchmark("table2", "cpu", tmp_path / "b", ["pick_cube"], ["pm_dp"], dry_run=True, progress=False, eval_seed=200_000)
+    assert r["todo"] == 3 and not (tmp_path / "b").exists()  # store, training, evaluation; nothing written
+    for seed in (None, 200_000):  # the report: the two seed sets as two suites, each with its command
+        run_benchmark("table2", "cpu", tmp_path / "b", ["pick_cube"], ["pm_dp"], report_only=True, progress=False, eval_seed=seed)
+    assert sorted(json.loads((tmp_path / "b" / "suites.json").read_text())) == ["table2:cpu", "table2:cpu:seed200000"]
+    md = (tmp_path / "b" / "results.md").read_text()
+    assert md.count("## Suite `table2`") == 2 and "(cpu scale, evaluation seeds from 200000)" in md
+    assert "--methods pm_dp --eval-seed 200000` — 0 of 1 cells done" in md
 
 
 def test_any_view_trains_once_per_training_space_and_tests_every_space():

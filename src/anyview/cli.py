@@ -512,6 +512,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--threads", type=int, default=None, help="torch threads per training, passed as threads=N (how a "
                    "job runs, not part of its hash; e.g. 1 for each of two benchmarks side by side on 2 cores) "
                    "(default: the preset's)")  # fmt: skip
+    s.add_argument("--eval-seed", type=int, default=None, help="first seed of every evaluation (default: the scale's, "
+                   "100000: the development seeds; 200000 for the test seeds, run once the choice is made). The "
+                   "stores and trainings are the same; the report shows these evaluations as a suite of their own")  # fmt: skip
     s.add_argument("--dry-run", action="store_true", help="print the commands that would run, one per line "
                    "(for a cluster scheduler), and run nothing")  # fmt: skip
     s.add_argument("--report-only", action="store_true", help="rewrite results.md/csv/plots from what is done")

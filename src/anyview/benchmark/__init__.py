@@ -56,21 +56,24 @@ def _tables_of_registry(reg: dict, workers: int) -> dict[str, tuple[dict, list[T
         if args["scale"] in SCALES and args["suite"] in SUITES:
             out[key] = (
                 args,
-                build_suite(args["suite"], args["scale"], args.get("tasks"), args.get("methods"), workers),
+                build_suite(args["suite"], args["scale"], args.get("tasks"), args.get("methods"), workers,
+                            eval_seed=args.get("eval_seed")),
             )
     return out
 
 
 def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | None = None, methods: list[str] | None = None,
                   workers: int = 2, dry_run: bool = False, report_only: bool = False, progress: bool = True,
-                  threads: int | None = None) -> dict:  # fmt: skip
-    """Run what suite ``suite`` still needs and rewrite the report; returns what ran."""
+                  threads: int | None = None, eval_seed: int | None = None) -> dict:  # fmt: skip
+    """Run what suite ``suite`` still needs and rewrite the report; returns what ran.
+    ``eval_seed``: evaluate from that seed on (the test seeds, 200000) instead of the scale's
+    development seeds; the report shows it as a suite of its own beside the other."""
     if workers < 1:
         raise BadConfigError(f"--workers must be >= 1, got {workers}")
     if threads is not None and threads < 1:
         raise BadConfigError(f"--threads must be >= 1, got {threads}")
     root = Path(out)
-    tables = build_suite(suite, scale, tasks, methods, workers, threads)  # refuses unknown names before anything is written
+    tables = build_suite(suite, scale, tasks, methods, workers, threads, eval_seed)  # refuses unknown names before anything is written
     cells = [c.job for t in tables for c in t.cells]
     jobs = closure(cells)
     if dry_run:
@@ -79,7 +82,11 @@ def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | No
             print(j.command(root))
         return {"todo": len(todo), "jobs": len(jobs), "ran": []}
     root.mkdir(parents=True, exist_ok=True)
-    reg = register(root, {f"{suite}:{scale}": {"suite": suite, "scale": scale, "tasks": tasks, "methods": methods}})
+    key = f"{suite}:{scale}" + ("" if eval_seed is None else f":seed{eval_seed}")
+    asked = {"suite": suite, "scale": scale, "tasks": tasks, "methods": methods}
+    if eval_seed is not None:  # only then: older registries' entries stay as they were
+        asked["eval_seed"] = int(eval_seed)
+    reg = register(root, {key: asked})
 
     def report() -> None:
         write_report(root, _tables_of_registry(reg, workers))
@@ -114,7 +121,8 @@ def run_cli(args) -> int:
         return [x.strip() for x in s.split(",") if x.strip()] if s else None
 
     r = run_benchmark(args.suite, args.scale, args.out, split(args.tasks), split(args.methods), args.workers,
-                      dry_run=args.dry_run, report_only=args.report_only, threads=args.threads)  # fmt: skip
+                      dry_run=args.dry_run, report_only=args.report_only, threads=args.threads,
+                      eval_seed=args.eval_seed)  # fmt: skip
     if args.dry_run:
         print(f"# {r['todo']} of {r['jobs']} jobs to run", flush=True)
         return 0

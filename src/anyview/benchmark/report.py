@@ -217,12 +217,16 @@ def write_report(root: Path, suites: dict[str, tuple[dict, list[Table]]]) -> tup
             cmd += f" --tasks {','.join(args['tasks'])}"
         if args.get("methods"):
             cmd += f" --methods {','.join(args['methods'])}"
+        seed = args.get("eval_seed")
+        if seed is not None:
+            cmd += f" --eval-seed {seed}"
         done = sum(cell_result(c.job, root) is not None for t in tables for c in t.cells)
         total = sum(len(t.cells) for t in tables)
-        md += [f"## Suite `{name}` ({args['scale']} scale)", "", f"`{cmd}` — {done} of {total} cells done.", ""]
+        where = "" if seed is None else f", evaluation seeds from {seed}"
+        md += [f"## Suite `{name}` ({args['scale']} scale{where})", "", f"`{cmd}` — {done} of {total} cells done.", ""]
         for i, t in enumerate(tables):
             md += [table_markdown(t, root), ""]
-            plot = root / "plots" / f"{name}_{args['scale']}_{i}.png"
+            plot = root / "plots" / (f"{name}_{args['scale']}" + ("" if seed is None else f"_seed{seed}") + f"_{i}.png")
             made = plot_data_size(t, root, plot) if name == "data_size" else plot_table(t, root, plot)
             if made:
                 md += [f"![{t.title}]({os.path.relpath(made, root)})", ""]

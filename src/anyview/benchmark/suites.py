@@ -10,7 +10,7 @@ Cal. DP of ``calib_noise`` is ``table2``'s Cal. DP.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from anyview.benchmark.jobs import Job, make_job
 from anyview.errors import BadConfigError, UnknownNameError
@@ -387,18 +387,29 @@ TRAIN_NOISE = (0.0, 0.01, 0.1)
 TEST_NOISE = ("0", "0.05", "0.1", "0.2", "0.5")
 
 
+NOISE_METHODS = ("cal_dp", "cal_dp_lifted_scratch", "pm_dp")  # the calibration's users (issue 34)
+
+
 def calib_noise(b: Builder, tasks, methods) -> list[Table]:
+    """Tables 9-11 per method: rows the test noise, one table per training noise. The paper's
+    twin (``cal_dp``) is trained with the noise in its stage 2 only, on the noise-free DP, as in
+    the paper; a one-stage method (the lifted twin, pm_dp) with the same ``policy.calib_noise``
+    over its whole training: both add Gaussian noise of that std to the 7 numbers the training
+    sample is told, as ``--calib-noise`` does at test."""
     tables = []
-    for i, tr in enumerate(TRAIN_NOISE):
-        stage2 = (f"policy.calib_noise={tr}",) if tr else ()
-        cells = []
-        for t in tasks:
-            run = b.train("cal_dp", b.dataset(t), stage2=stage2)
-            for te in TEST_NOISE:
-                cells.append(Cell(te, t, b.eval(run, calib_noise=float(te)),
-                                  {"task": t, "method": "cal_dp", "train_noise": tr, "test_noise": float(te)}))  # fmt: skip
-        title = f"Table {9 + i}: Cal. DP, stage-2 training noise sigma = {tr}; rows: test noise sigma"
-        tables.append(Table(title, list(TEST_NOISE), list(tasks), cells, PAPER_TABLES_9_11[tr]))
+    for m in methods:
+        for i, tr in enumerate(TRAIN_NOISE):
+            noise = (f"policy.calib_noise={tr}",) if tr else ()
+            cells = []
+            for t in tasks:
+                two_stage = m in CAL_BASE
+                run = b.train(m, b.dataset(t), stage2=noise) if two_stage else b.train(m, b.dataset(t), overrides=noise)
+                for te in TEST_NOISE:
+                    cells.append(Cell(te, t, b.eval(run, calib_noise=float(te)),
+                                      {"task": t, "method": m, "train_noise": tr, "test_noise": float(te)}))  # fmt: skip
+            when = "stage-2 training noise" if m in CAL_BASE else "training noise"
+            title = f"Table {9 + i}: {LABEL[m]}, {when} sigma = {tr}; rows: test noise sigma"
+            tables.append(Table(title, list(TEST_NOISE), list(tasks), cells, PAPER_TABLES_9_11[tr] if m == "cal_dp" else {}))
     return tables
 
 
@@ -509,7 +520,7 @@ SUITES = {
     "any_view": Suite(any_view, ("pick_cube", "push_stick"), ("pm_dp", "dp", "cal_dp_lifted_scratch"), "train on default and on wide, test on default, wide, paper and y2 (issue 35)"),
     "data_size": Suite(data_size, ("pick_cube",), ("dp", "cal_dp"), "success and training time against the number of episodes (Figure 6)"),
     "lr": Suite(lr, ("pick_cube", "classify_fruits", "push_stick"), None, "DP learning rate (Table 8)"),
-    "calib_noise": Suite(calib_noise, _NOISE_TASKS, None, "calibration noise in stage-2 training and at test (Tables 9-11)"),
+    "calib_noise": Suite(calib_noise, _NOISE_TASKS, NOISE_METHODS, "calibration noise in training and at test (Tables 9-11), per calibration user"),
     "sampler": Suite(sampler, ("pick_cube",), None, "DDPM, DDIM and Euler sampling for DP / Cal. DP / FP / Cal. FP"),
     "multi_view": Suite(multi_view, PAPER_TASKS, ("bct", "dp", "dp3", "cal_dp"), "multi-view stable-object (Table 12)"),
     "crossfit": Suite(crossfit, ("pick_cube",), CROSSFIT_METHODS, "Cal. DP's stage 2 on the other half of the seeds than its stage-1 DP"),
@@ -518,8 +529,10 @@ SUITES = {
 
 
 def build_suite(name: str, scale: str | Scale, tasks: list[str] | None = None, methods: list[str] | None = None,
-                workers: int = 2, threads: int | None = None) -> list[Table]:  # fmt: skip
-    """The tables of suite ``name``; ``tasks`` / ``methods`` restrict (or, for tasks, extend) its defaults."""
+                workers: int = 2, threads: int | None = None, eval_seed: int | None = None) -> list[Table]:  # fmt: skip
+    """The tables of suite ``name``; ``tasks`` / ``methods`` restrict (or, for tasks, extend) its
+    defaults. ``eval_seed``: the first seed of every evaluation instead of the scale's (the
+    development seeds); other evaluation jobs, the same stores and trainings."""
     from anyview.sim.tasks import TASKS
 
     if name not in SUITES:
@@ -528,6 +541,10 @@ def build_suite(name: str, scale: str | Scale, tasks: list[str] | None = None, m
         if scale not in SCALES:
             raise UnknownNameError("scale", scale, SCALES)
         scale = SCALES[scale]
+    if eval_seed is not None:
+        if eval_seed < 0:
+            raise BadConfigError(f"--eval-seed must be >= 0, got {eval_seed}")
+        scale = replace(scale, eval_seed=int(eval_seed))
     suite = SUITES[name]
     for t in tasks or ():
         if t not in TASKS:
