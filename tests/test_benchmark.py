@@ -352,6 +352,21 @@ def test_eval_seed_makes_other_evaluations_of_the_same_trainings(tmp_path):
     assert "--methods pm_dp --eval-seed 200000` — 0 of 1 cells done" in md
 
 
+def test_ablation_suites_have_the_methods_that_work_now():
+    """Issue 36: Figure 6 / Tables 7 and 12 with the lifted twin and pm_dp beside the paper's
+    rows; pm_dp's sampler rows evaluate the one table2 training with DDPM-100 and DDIM-10."""
+    (size,) = build_suite("data_size", "cpu")
+    assert size.rows == ["DP", "Cal. DP", "Cal. DP, lifted twin, one stage (ours)", "PM-DP (ours)"]
+    (mv,) = build_suite("multi_view", "cpu", ["pick_cube"])
+    assert mv.rows[-2:] == ["Cal. DP, lifted twin, one stage (ours)", "PM-DP (ours)"]
+    (smp,) = build_suite("sampler", "cpu", methods=["pm_dp", "cal_dp_lifted_scratch"])
+    assert smp.rows == ["lifted Cal. DP (ours), DDPM-100", "lifted Cal. DP (ours), DDIM-10", "PM-DP (ours), DDPM-100", "PM-DP (ours), DDIM-10"]
+    pm = [c.job for c in smp.cells if c.row.startswith("PM-DP")]
+    assert [(j.config["sampler"], j.config["inference_steps"]) for j in pm] == [("ddpm", None), ("ddim", 10)]
+    (t2,) = build_suite("table2", "cpu", ["pick_cube"], ["pm_dp"])
+    assert {j.deps[0].hash for j in pm} == {t2.cells[0].job.deps[0].hash}
+
+
 def test_any_view_trains_once_per_training_space_and_tests_every_space():
     tables = build_suite("any_view", "cpu", ["pick_cube"], ["pm_dp"])
     (t,) = tables

@@ -416,6 +416,9 @@ def calib_noise(b: Builder, tasks, methods) -> list[Table]:
 SAMPLER_ROWS = {  # row label -> (method, sampler, inference steps)
     "DP, DDPM-100": ("dp", "ddpm", None), "DP, DDIM-10": ("dp", "ddim", 10),
     "Cal. DP, DDPM-100": ("cal_dp", "ddpm", None), "Cal. DP, DDIM-10": ("cal_dp", "ddim", 10),
+    "lifted Cal. DP (ours), DDPM-100": ("cal_dp_lifted_scratch", "ddpm", None),
+    "lifted Cal. DP (ours), DDIM-10": ("cal_dp_lifted_scratch", "ddim", 10),
+    "PM-DP (ours), DDPM-100": ("pm_dp", "ddpm", None), "PM-DP (ours), DDIM-10": ("pm_dp", "ddim", 10),
     "FP, Euler-10": ("fp", "euler", 10), "Cal. FP, Euler-10": ("cal_fp", "euler", 10),
 }  # fmt: skip
 
@@ -513,16 +516,20 @@ class Suite:
     doc: str
 
 
+# The methods that work from free views (issue 36): the paper's two and our two, the rows its
+# ablation tables are rerun with.
+WORKING = ("dp", "cal_dp", "cal_dp_lifted_scratch", "pm_dp")
+
 SUITES = {
     "table2": Suite(table2, PAPER_TASKS, ("bct", "act", "dp", "fp", "dp3", "cal_dp", "pm_dp", "pm_dp_plane"), "methods x tasks, free-view free-object (Table 2)"),
     "structure": Suite(structure, ("pull_drawer", "push_stick", "arrange_bottle"), None, "Cal. DP structure ablation (Table 3)"),
     "view_space": Suite(view_space, ("pick_cube", "classify_fruits"), ("dp", "cal_dp"), "observation-space ablation and train/test mismatch (Tables 4, 6, 7)"),
     "any_view": Suite(any_view, ("pick_cube", "push_stick"), ("pm_dp", "dp", "cal_dp_lifted_scratch"), "train on default and on wide, test on default, wide, paper and y2 (issue 35)"),
-    "data_size": Suite(data_size, ("pick_cube",), ("dp", "cal_dp"), "success and training time against the number of episodes (Figure 6)"),
+    "data_size": Suite(data_size, ("pick_cube",), WORKING, "success and training time against the number of episodes (Figure 6)"),
     "lr": Suite(lr, ("pick_cube", "classify_fruits", "push_stick"), None, "DP learning rate (Table 8)"),
     "calib_noise": Suite(calib_noise, _NOISE_TASKS, NOISE_METHODS, "calibration noise in training and at test (Tables 9-11), per calibration user"),
     "sampler": Suite(sampler, ("pick_cube",), None, "DDPM, DDIM and Euler sampling for DP / Cal. DP / FP / Cal. FP"),
-    "multi_view": Suite(multi_view, PAPER_TASKS, ("bct", "dp", "dp3", "cal_dp"), "multi-view stable-object (Table 12)"),
+    "multi_view": Suite(multi_view, PAPER_TASKS, ("bct", "dp", "dp3", "cal_dp", "cal_dp_lifted_scratch", "pm_dp"), "multi-view stable-object (Table 12)"),
     "crossfit": Suite(crossfit, ("pick_cube",), CROSSFIT_METHODS, "Cal. DP's stage 2 on the other half of the seeds than its stage-1 DP"),
     "calib_free": Suite(calib_free, ("pick_cube",), None, "Cal. DP with an estimated calibration, noise and a noise curriculum (issue 10)"),
 }  # fmt: skip
