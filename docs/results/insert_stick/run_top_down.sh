@@ -6,7 +6,7 @@
 # pick_cube's low box); the cpu preset, 6,400 steps, the `next_event` head, as the published run
 # (30% dev / 26% test from its 64 px camera input). The rule, fixed before the run: the test seeds
 # 200000-200049 run once, only if the development seeds 100000-100049 give >= 20/50 (the
-# baseline's 15/50 and 5 more). TASK, BASELINE and HI run the same on another task. Resumable.
+# baseline's 15/50 and 5 more). TASK, NEED (the rule's bar) and HI run the same on another task. Resumable.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 source .venv/bin/activate

@@ -398,16 +398,16 @@ def calib_noise(b: Builder, tasks, methods) -> list[Table]:
     sample is told, as ``--calib-noise`` does at test."""
     tables = []
     for m in methods:
+        two_stage = m in CAL_BASE  # the noise goes to Builder.train's stage2, else to every stage
+        when = "stage-2 training noise" if two_stage else "training noise"
         for i, tr in enumerate(TRAIN_NOISE):
             noise = (f"policy.calib_noise={tr}",) if tr else ()
             cells = []
             for t in tasks:
-                two_stage = m in CAL_BASE
-                run = b.train(m, b.dataset(t), stage2=noise) if two_stage else b.train(m, b.dataset(t), overrides=noise)
+                run = b.train(m, b.dataset(t), **{"stage2" if two_stage else "overrides": noise})
                 for te in TEST_NOISE:
                     cells.append(Cell(te, t, b.eval(run, calib_noise=float(te)),
                                       {"task": t, "method": m, "train_noise": tr, "test_noise": float(te)}))  # fmt: skip
-            when = "stage-2 training noise" if m in CAL_BASE else "training noise"
             title = f"Table {9 + i}: {LABEL[m]}, {when} sigma = {tr}; rows: test noise sigma"
             tables.append(Table(title, list(TEST_NOISE), list(tasks), cells, PAPER_TABLES_9_11[tr] if m == "cal_dp" else {}))
     return tables
