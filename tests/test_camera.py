@@ -106,3 +106,51 @@ def test_the_other_spaces_are_unchanged_by_wide():
     spaces = TASKS["pick_cube"]().spaces()
     assert set(spaces) >= {"default", "paper", "fixed", "wide", "y0.5", "y1", "y2"}
     assert all(type(r).__name__ == "Box" for n, vs in spaces.items() if n != "wide" for r in vs.boxes)
+
+
+def test_a_space_with_a_region_it_must_see_draws_only_cameras_that_see_it():
+    from dataclasses import replace
+
+    from anyview.sim.camera import Shell
+
+    region = Box((0.4, -0.2, -0.1), (0.7, 0.2, 0.1))
+    free = ViewSpace(
+        name="free", boxes=(Shell(around=(0.55, 0, 0), azimuth=(-120, 120), elevation=(10, 75), distance=(0.7, 2.5)),),
+        target=(0.55, 0, 0), target_jitter=(0.02, 0.02, 0.02), fovy=(20.0, 60.0),
+    )  # fmt: skip
+    framed = replace(free, must_see=region)
+    kept = same = 0
+    for seed in range(200):
+        a = free.sample(np.random.default_rng(seed), 64, 64)
+        b = framed.sample(np.random.default_rng(seed), 64, 64)
+        assert b.sees(region)
+        if a.sees(region):  # a first draw that sees it is kept: the same camera, bit for bit
+            kept += 1
+            same += np.array_equal(a.position, b.position) and a.fovy == b.fovy
+    assert 0 < kept == same < 200  # some draws are redrawn, every other one is unchanged
+    # sees() is the projection's: a corner pushed out of the image fails it
+    cam = framed.sample(np.random.default_rng(0), 64, 64)
+    far = Box(region.lo, (region.hi[0] + 5.0, region.hi[1], region.hi[2]))
+    assert not cam.sees(far)
+    with pytest.raises(BadConfigError, match="none of 1000 cameras"):
+        replace(free, must_see=Box((-5, -5, -5), (5, 5, 5))).sample(np.random.default_rng(0), 64, 64)
+
+
+@pytest.mark.parametrize("task", ["insert_stick", "classify_fruits", "plan_path"])
+def test_the_wide_region_holds_the_expert_over_a_whole_episode(task):
+    # The region `wide` must see was measured on episodes 0-59; an episode outside them stays in it,
+    # so every `wide` camera keeps the gripper and the task objects in frame throughout.
+    from anyview.sim.env import FreeViewEnv
+
+    env = FreeViewEnv(task, image_size=32, images=False)
+    region = env.task.wide_must_see
+    try:
+        obs, _ = env.reset(1000)
+        done = False
+        while not done:
+            for name, kp in env.task.key_points(env.scene).items():
+                assert region.contains(np.asarray(kp.position)), (name, kp.position)
+            obs, _, term, trunc, _ = env.step(env.expert.act(obs))
+            done = term or trunc
+    finally:
+        env.close()

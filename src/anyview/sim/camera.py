@@ -96,6 +96,10 @@ class Shell:
         return self.point(a, e, d)
 
 
+MUST_SEE_MARGIN = 0.02  # 1.3 px of a 64 px image
+MUST_SEE_DRAWS = 1000  # a space that needs more draws than this is misconfigured, not unlucky
+
+
 @dataclass(frozen=True)
 class Camera:
     """One sampled free-view camera."""
@@ -126,6 +130,16 @@ class Camera:
     def project(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return geo.project_base_points(points_base, self.extrinsics, self.intrinsics)
 
+    def sees(self, region: Box, margin: float | None = None) -> bool:
+        """Whether the whole of ``region`` is in front of the camera and inside the image with
+        ``margin`` (a fraction of its size) free at the border. The corners suffice: a box is
+        convex, and so is its image under a projection it lies wholly in front of."""
+        margin = MUST_SEE_MARGIN if margin is None else margin
+        uv, z = self.project(region.corners())
+        size = np.array([self.width, self.height], dtype=np.float64)
+        lo, hi = margin * size - 0.5, (1.0 - margin) * size - 0.5
+        return bool(np.all(z > 0.05) and np.all((uv >= lo) & (uv <= hi)))
+
 
 @dataclass(frozen=True)
 class ViewSpace:
@@ -137,6 +151,10 @@ class ViewSpace:
     target_jitter: tuple[float, float, float] = (0.05, 0.05, 0.05)  # half-widths, uniform
     fovy: tuple[float, float] = (40.0, 50.0)  # degrees, uniform in [lo, hi]
     description: str = ""
+    # A region every camera must see whole (its corners inside the image, MUST_SEE_MARGIN of it
+    # kept free at the border): a draw that does not is drawn again from the same generator, so
+    # the cameras that already see it are the ones drawn without it. None: every draw is kept.
+    must_see: Box | None = None
     _weights: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -153,12 +171,20 @@ class ViewSpace:
         object.__setattr__(self, "_weights", w / w.sum())
 
     def sample(self, rng: np.random.Generator, width: int, height: int) -> Camera:
-        """Draw a camera: a box by volume, a point in it, a jittered target, a fovy."""
-        box = self.boxes[int(rng.choice(len(self.boxes), p=self._weights))]
-        pos = box.sample(rng)
-        target = np.asarray(self.target) + rng.uniform(-1.0, 1.0, 3) * np.asarray(self.target_jitter)
-        fovy = float(rng.uniform(*self.fovy))
-        return Camera(position=pos, target=target, fovy=fovy, width=width, height=height)
+        """Draw a camera: a box by volume, a point in it, a jittered target, a fovy; again while
+        it does not see ``must_see``."""
+        for _ in range(MUST_SEE_DRAWS):
+            box = self.boxes[int(rng.choice(len(self.boxes), p=self._weights))]
+            pos = box.sample(rng)
+            target = np.asarray(self.target) + rng.uniform(-1.0, 1.0, 3) * np.asarray(self.target_jitter)
+            fovy = float(rng.uniform(*self.fovy))
+            cam = Camera(position=pos, target=target, fovy=fovy, width=width, height=height)
+            if self.must_see is None or cam.sees(self.must_see):
+                return cam
+        raise BadConfigError(
+            f"view space {self.name!r}: none of {MUST_SEE_DRAWS} cameras drawn sees the whole region "
+            f"{self.must_see.lo}-{self.must_see.hi} it must see"
+        )
 
     def validate(self, workspace: Box, width: int = 96, height: int = 96, margin: float = 0.0) -> None:
         """Reject a view space whose cameras cannot see ``workspace``.
@@ -218,17 +244,17 @@ WIDE_DISTANCE = (0.7, 2.5)
 WIDE_FOVY = (20.0, 60.0)
 
 
-def wide_view(workspace: Box) -> ViewSpace:
+def wide_view(workspace: Box, must_see: Box | None = None) -> ViewSpace:
     """The ``wide`` space around ``workspace``: azimuth +-120 deg from the front, elevation 10-75
     deg, 0.7-2.5 m from the workspace centre, fovy 20-60 deg, aimed at the centre jittered by a
-    fifth of the workspace's half-size."""
+    fifth of the workspace's half-size; with ``must_see``, only the cameras that see it whole."""
     c = tuple(float(v) for v in workspace.center)
     jitter = tuple(float(v) for v in 0.2 * (np.asarray(workspace.hi) - np.asarray(workspace.lo)) / 2.0)
     return ViewSpace(
         name="wide",
         boxes=(Shell(around=c, azimuth=WIDE_AZIMUTH, elevation=WIDE_ELEVATION, distance=WIDE_DISTANCE),),
-        target=c, target_jitter=jitter, fovy=WIDE_FOVY,
+        target=c, target_jitter=jitter, fovy=WIDE_FOVY, must_see=must_see,
         description="all around the workspace but behind the robot (azimuth +-120 deg), elevation 10-75 deg, "
-        "0.7-2.5 m from its centre, fovy 20-60 deg",
+        "0.7-2.5 m from its centre, fovy 20-60 deg" + ("; only cameras that see the task's key region whole" if must_see else ""),
     )  # fmt: skip
 

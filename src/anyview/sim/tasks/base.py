@@ -42,6 +42,11 @@ class Task(abc.ABC):
     # Where the calibration routine (anyview.sim.calibration_routine) shows the arm; None: the
     # workspace. A task whose fixtures fill the workspace's centre names a clear part of it.
     routine_box: ClassVar[Box | None] = None
+    # Where the expert's gripper and the task objects go over whole episodes, for the tasks whose
+    # `wide` cameras would otherwise lose them (benchmarks/framing.py: under 95% of cameras keep
+    # them in frame): `wide` draws only cameras that see it whole. None: every `wide` draw is kept
+    # (the tasks that frame well without it; their published `wide` results used those cameras).
+    wide_must_see: ClassVar[Box | None] = None
     # Check ``failure`` after every physics substep (2 ms), not only every control step
     # (100 ms): a brief touch of a wall must not slip through.
     failure_every_substep: ClassVar[bool] = False
@@ -58,7 +63,7 @@ class Task(abc.ABC):
         """Every view space of the task: its own, the one-camera ``fixed`` one and ``wide``
         (all around its workspace: :func:`~anyview.sim.camera.wide_view`)."""
         own = self.view_spaces()
-        return {**own, "fixed": fixed_view(own["default"]), "wide": wide_view(self.workspace)}
+        return {**own, "fixed": fixed_view(own["default"]), "wide": wide_view(self.workspace, self.wide_must_see)}
 
     @abc.abstractmethod
     def build(self, arena) -> list:

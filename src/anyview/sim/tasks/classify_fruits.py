@@ -63,6 +63,9 @@ class ClassifyFruits(Task):
     stable_spread = 0.6  # three fruits 9 cm apart must still fit
     max_steps = 180
     workspace = Box(lo=(0.35, -0.3, TABLE_TOP_Z), hi=(0.82, 0.3, 0.2))
+    # The expert's key points over episodes 0-59 (benchmarks/framing.py's), 2 cm added: `wide` kept
+    # them in frame for only 87.5% of its cameras without it.
+    wide_must_see = Box(lo=(0.38, -0.245, TABLE_TOP_Z), hi=(0.79, 0.24, 0.135))
     order = ("apple", "lemon", "plum")
 
     def view_spaces(self) -> dict[str, ViewSpace]:

@@ -80,6 +80,9 @@ class InsertStick(Task):
     description = "pick up a stick and insert it, turned to the right orientation, into a narrow notch"
     max_steps = 100
     workspace = Box(lo=(0.36, -0.28, TABLE_TOP_Z), hi=(0.76, 0.26, 0.15))
+    # The expert's key points over episodes 0-59 (benchmarks/framing.py's), 2 cm added: `wide` kept
+    # them in frame for only 92.5% of its cameras without it.
+    wide_must_see = Box(lo=(0.42, -0.22, TABLE_TOP_Z), hi=(0.69, 0.215, 0.135))
 
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.56, 0.0, -0.03)

@@ -71,6 +71,9 @@ class PlanPath(Task):
     stable_spread = 0.5  # the two gaps must stay MIN_GAP_SHIFT apart
     max_steps = 120
     workspace = Box(lo=(0.3, -0.36, TABLE_TOP_Z), hi=(0.8, 0.36, 0.12))
+    # The expert's key points over episodes 0-59 (benchmarks/framing.py's), 2 cm added: `wide` kept
+    # them in frame for only 82.5% of its cameras without it.
+    wide_must_see = Box(lo=(0.27, -0.34, TABLE_TOP_Z), hi=(0.85, 0.345, 0.135))
 
     def view_spaces(self) -> dict[str, ViewSpace]:
         target = (0.55, 0.0, -0.05)
