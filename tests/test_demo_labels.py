@@ -172,3 +172,50 @@ def test_a_sim_store_without_its_object_poses_trains_on_the_preset(stores, tmp_p
                                  "policy": {**preset["policy"], **TINY}})  # fmt: skip
     for name in ("dp", "pm_dp"):
         assert train(name, bare, tmp_path / name, cfg, progress=False)["steps"] == 1
+
+
+def test_next_turn_is_the_tool_point_at_the_paths_next_corner_then_the_end_pose():
+    from anyview.data.demo_targets import path_corners
+
+    # An L with a hold at the corner: (0,0,0) -> (0.3,0,0) (held 2 frames) -> (0.3,0.2,0), 3 cm steps,
+    # with 3 mm of jitter that no tolerance of 2 cm calls a corner.
+    leg1 = np.stack([np.linspace(0, 0.3, 11), np.zeros(11), np.zeros(11)], 1)
+    leg2 = np.stack([np.full(7, 0.3), np.linspace(0, 0.2, 7)[1:].tolist() + [0.2], np.zeros(7)], 1)
+    path = np.concatenate([leg1, leg1[-1:], leg2])
+    path[1:-1, 2] += 0.003 * np.sin(np.arange(len(path) - 2))
+    a = np.zeros((len(path) + 3, 9), np.float32)
+    a[: len(path), :3] = path
+    a[len(path) :, :3] = [[1, 1, 0], [1, 1, 0.5], [1, 1, 1]]  # episode 2: a straight line up, no corner
+    a[:, 3] = 1.0
+    ends = np.array([len(path), len(path) + 3])
+    corner = int(path_corners(path.astype(np.float64))[0])
+    assert list(path_corners(path.astype(np.float64))) == [corner] and corner in (10, 11)  # the corner, once
+    got = demo_targets(a, ends, "next_turn")
+    np.testing.assert_array_equal(got[:corner, :3], np.repeat(a[[corner], :3], corner, 0))  # before it: the corner
+    np.testing.assert_array_equal(got[corner : len(path)], np.repeat(a[[len(path) - 1], :3], len(path) - corner, 0))
+    np.testing.assert_array_equal(got[len(path) :], np.repeat(a[[-1], :3], 3, 0))  # no corner: the end pose
+    assert parse_spec("next_turn+next_turn@z") == ["next_turn", "next_turn@z"]
+
+
+def test_next_turn_names_plan_paths_gaps_from_its_demonstrations(tmp_path):
+    # plan_path's expert turns before and after each gap: the corners' x are the gaps' centres.
+    from anyview.sim.env import FreeViewEnv
+    from anyview.sim.tasks.plan_path import SIDE_Y
+
+    env = FreeViewEnv("plan_path", image_size=32, images=False)
+    try:
+        obs, _ = env.reset(3)
+        gaps = tuple(env.task.gaps)
+        acts, done = [], False
+        while not done:
+            act = env.expert.act(obs)
+            acts.append(act)
+            obs, _, term, trunc, _ = env.step(act)
+            done = term or trunc
+    finally:
+        env.close()
+    a = np.asarray(acts, np.float64)
+    got = demo_targets(a, np.array([len(a)]), "next_turn")
+    corners = {tuple(np.round(p, 3)) for p in got[:, :3]}
+    for g, y in ((gaps[0], -SIDE_Y), (gaps[0], 0.0), (gaps[1], 0.0), (gaps[1], SIDE_Y)):
+        assert any(abs(c[0] - g) < 0.005 and abs(c[1] - y) < 0.005 for c in corners), (g, y, sorted(corners))

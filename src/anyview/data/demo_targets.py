@@ -15,6 +15,11 @@ frame t of an episode:
   episode without events, its last commanded tool point (the end pose). Before a grasp this is
   the grasp point (the object); after it, where the object is taken.
 - ``end``: the episode's last commanded tool point.
+- ``next_turn``: the commanded tool point at the next corner of the episode's path after t: the
+  vertices that remain when the path is simplified to straight segments (Ramer-Douglas-Peucker,
+  ``TURN_TOL_M``); past the last corner, the end pose. A task whose gripper never opens or closes
+  (plan_path) has no events, and its corners are where the task is: the path turns before and
+  after each gap between the walls, so the corners' x is where the gaps are.
 - ``ahead<N>`` (e.g. ``ahead16``): the commanded tool point N steps after t, clipped to the
   episode's last frame.
 - ``<component>@x`` (also ``@y``, ``@z``; e.g. ``next_event@x``): the point ``AXIS_M`` (5 cm)
@@ -39,10 +44,11 @@ import numpy as np
 from anyview import geometry as geo
 from anyview.errors import BadConfigError
 
-COMPONENTS = ("next_event", "end", "ahead<N>", "<component>@x|y|z")
+COMPONENTS = ("next_event", "next_turn", "end", "ahead<N>", "<component>@x|y|z")
 _AHEAD = re.compile(r"ahead([1-9][0-9]*)$")
 _AXES = {"x": 0, "y": 1, "z": 2}
 AXIS_M = 0.05  # metres along the tool axis: a 10 deg turn moves the point 9 mm, a grasp error's size
+TURN_TOL_M = 0.02  # a path that strays less than this from a straight segment has no corner on it
 MIN_GRIPPER_RANGE = 1e-3  # metres of commanded opening: below this, the gripper never moved
 
 
@@ -53,7 +59,7 @@ def parse_spec(spec: str) -> list[str]:
         raise BadConfigError(f"policy.aux_demo_target {spec!r}: join components with '+', from {', '.join(COMPONENTS)}")
     for p in parts:
         base, at, axis = p.partition("@")
-        if (at and axis not in _AXES) or (base not in ("next_event", "end") and not _AHEAD.match(base)):
+        if (at and axis not in _AXES) or (base not in ("next_event", "next_turn", "end") and not _AHEAD.match(base)):
             raise BadConfigError(f"policy.aux_demo_target: unknown component {p!r}; choose from {', '.join(COMPONENTS)}")
     if len(set(parts)) != len(parts):
         raise BadConfigError(f"policy.aux_demo_target {spec!r} names a component twice")
@@ -82,6 +88,27 @@ def gripper_events(closed: np.ndarray | None, start: int, end: int) -> np.ndarra
     return start + 1 + np.nonzero(c[1:] != c[:-1])[0]
 
 
+def path_corners(points: np.ndarray, tol: float = TURN_TOL_M) -> np.ndarray:
+    """Indices of a path's corners [K] (rows of ``points`` [T, 3]), first and last point excluded:
+    the points that Ramer-Douglas-Peucker keeps at tolerance ``tol`` (metres)."""
+    keep = np.zeros(len(points), bool)
+    stack = [(0, len(points) - 1)] if len(points) > 2 else []
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        seg = points[b] - points[a]
+        rel = points[a + 1 : b] - points[a]
+        n = float(np.linalg.norm(seg))
+        # distance to the segment's line; a closed segment (it returns to its start): to the start
+        d = np.linalg.norm(np.cross(rel, seg), axis=1) / n if n > 1e-9 else np.linalg.norm(rel, axis=1)
+        i = int(np.argmax(d))
+        if d[i] > tol:
+            keep[a + 1 + i] = True
+            stack += [(a, a + 1 + i), (a + 1 + i, b)]
+    return np.nonzero(keep)[0]
+
+
 def demo_targets(action: np.ndarray, episode_ends: np.ndarray, spec: str) -> np.ndarray:
     """Every frame's target [N, 3 x components] (base frame, metres) of a whole store's actions
     [N, 9] with its episode ends."""
@@ -105,6 +132,10 @@ def demo_targets(action: np.ndarray, episode_ends: np.ndarray, spec: str) -> np.
                 events = gripper_events(closed, s, e)
                 # The first event at or after t; past the last one (or with none), the end pose.
                 src = np.append(events, e - 1)[np.searchsorted(events, t)]
+            elif part == "next_turn":
+                corners = s + path_corners(pos[s:e])
+                # The first corner after t (at one, the next one is the target); then the end pose.
+                src = np.append(corners, e - 1)[np.searchsorted(corners, t, side="right")]
             else:
                 src = np.minimum(t + int(_AHEAD.match(part).group(1)), e - 1)
             point = pos[src] if not axis else pos[src] + AXIS_M * rot[src, :, _AXES[axis]]
