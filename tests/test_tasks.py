@@ -55,6 +55,27 @@ def test_default_view_space_frames_the_task(env):
     assert np.mean(inside) >= 0.95, f"{env.task.name}: all key points in frame for only {np.mean(inside):.0%} of views"
 
 
+def test_wide_view_space_frames_the_task_over_a_whole_expert_episode(env):
+    # The key points do not depend on the camera, so one expert episode (seed 0) is projected
+    # through 200 `wide` cameras (those seeds 1000-1199 draw), at every step, at the policy's 64 px
+    # (benchmarks/framing.py pairs 40 episodes with their own 40 cameras: a coarser estimate).
+    obs, _ = env.reset(0)
+    track, done = [], False
+    while True:
+        track.append([kp.position for kp in env.task.key_points(env.scene).values()])
+        if done:
+            break
+        obs, _, term, trunc, _ = env.step(env.expert.act(obs))
+        done = term or trunc
+    pts = np.asarray(track).reshape(-1, 3)
+    vs, inside = env.task.spaces()["wide"], []
+    for seed in range(1000, 1200):
+        cam = vs.sample(np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2]), 64, 64)
+        uv, z = geo.project_base_points(pts, cam.extrinsics, cam.intrinsics)
+        inside.append(bool(np.all((z > 0) & (uv >= 1).all(1) & (uv <= 62).all(1))))
+    assert np.mean(inside) >= 0.95, f"{env.task.name}: the expert in frame for only {np.mean(inside):.0%} of wide cameras"
+
+
 def test_every_task_has_default_and_paper_view_spaces():
     for name in task_names():
         spaces = make_task(name).view_spaces()
