@@ -22,38 +22,47 @@ from dataclasses import replace
 import numpy as np
 
 from anyview import geometry as geo
-from anyview.sim.env import FreeViewEnv
+from anyview.sim.env import FreeViewEnv, episode_camera
+
+
+def keypoint_track(env: FreeViewEnv, seed: int) -> tuple[np.ndarray, list[str]]:
+    """The task's key points [T, K, 3] at every step of the expert's episode ``seed`` (its first
+    and last state included), and their names."""
+    obs, _ = env.reset(seed)
+    track, done = [], False
+    while True:
+        kps = env.task.key_points(env.scene)
+        track.append([kp.position for kp in kps.values()])
+        if done:
+            break
+        obs, _, term, trunc, _ = env.step(env.expert.act(obs))
+        done = term or trunc
+    return np.asarray(track), list(kps)
 
 
 def keypoint_tracks(task: str, episodes: int, first_seed: int = 1000) -> list[tuple[int, np.ndarray, list[str]]]:
     """(seed, key points [T, K, 3] over the expert's episode, key-point names) per episode."""
     env = FreeViewEnv(task, image_size=64, images=False)
-    out = []
     try:
-        for seed in range(first_seed, first_seed + episodes):
-            obs, _ = env.reset(seed)
-            track, done = [], False
-            while True:
-                kps = env.task.key_points(env.scene)
-                track.append([kp.position for kp in kps.values()])
-                if done:
-                    break
-                obs, _, term, trunc, _ = env.step(env.expert.act(obs))
-                done = term or trunc
-            out.append((seed, np.asarray(track), list(kps)))
+        return [(seed, *keypoint_track(env, seed)) for seed in range(first_seed, first_seed + episodes)]
     finally:
         env.close()
-    return out
+
+
+def in_frame(track: np.ndarray, cam) -> tuple[bool, np.ndarray]:
+    """Whether every key point of ``track`` [T, K, 3] stays in front of ``cam`` and inside its
+    image with 1 px to spare, at every step; and the points' depths [T*K]."""
+    uv, z = geo.project_base_points(track.reshape(-1, 3), cam.extrinsics, cam.intrinsics)
+    lo, hi = 1, np.array([cam.width, cam.height]) - 2
+    return bool(np.all(z > 0) and np.all((uv >= lo) & (uv <= hi))), z
 
 
 def score(view_space, tracks, image_size: int = 64) -> dict:
     inside, px = [], []
     for seed, track, names in tracks:
-        camera_ss = np.random.SeedSequence(int(seed)).spawn(3)[2]
-        cam = view_space.sample(np.random.default_rng(camera_ss), image_size, image_size)
-        uv, z = geo.project_base_points(track.reshape(-1, 3), cam.extrinsics, cam.intrinsics)
-        w = h = image_size
-        inside.append(bool(np.all((z > 0) & (uv[:, 0] >= 1) & (uv[:, 0] <= w - 2) & (uv[:, 1] >= 1) & (uv[:, 1] <= h - 2))))
+        cam = episode_camera(view_space, seed, image_size, image_size)
+        ok, z = in_frame(track, cam)
+        inside.append(ok)
         obj = [i for i, n in enumerate(names) if n != "gripper"]
         z0 = z.reshape(len(track), -1)[0, obj]
         px.append(float(np.median(0.04 * cam.intrinsics[0] / z0)))

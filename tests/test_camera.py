@@ -1,5 +1,8 @@
 """View spaces: sampling stays in its boxes, follows volume, is seeded; bad spaces are refused."""
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -140,17 +143,13 @@ def test_a_space_with_a_region_it_must_see_draws_only_cameras_that_see_it():
 def test_the_wide_region_holds_the_expert_over_a_whole_episode(task):
     # The region `wide` must see was measured on episodes 0-59; an episode outside them stays in it,
     # so every `wide` camera keeps the gripper and the task objects in frame throughout.
-    from anyview.sim.env import FreeViewEnv
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    from framing import keypoint_tracks
 
-    env = FreeViewEnv(task, image_size=32, images=False)
-    region = env.task.wide_must_see
-    try:
-        obs, _ = env.reset(1000)
-        done = False
-        while not done:
-            for name, kp in env.task.key_points(env.scene).items():
-                assert region.contains(np.asarray(kp.position)), (name, kp.position)
-            obs, _, term, trunc, _ = env.step(env.expert.act(obs))
-            done = term or trunc
-    finally:
-        env.close()
+    from anyview.sim.tasks import make_task
+
+    region = make_task(task).wide_must_see
+    [(_, track, names)] = keypoint_tracks(task, 1, first_seed=1000)
+    for step, points in enumerate(track):
+        for name, p in zip(names, points):
+            assert region.contains(p), (step, name, p)

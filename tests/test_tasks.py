@@ -1,12 +1,18 @@
 """Every registered task: its expert succeeds, doing nothing fails, and the default view space
 keeps the gripper and all task objects in the picture."""
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from anyview import geometry as geo
-from anyview.sim.env import FreeViewEnv
+from anyview.sim.env import FreeViewEnv, episode_camera
 from anyview.sim.tasks import TASKS, make_task, task_names
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+import framing  # benchmarks/ is not a package: the expert's key-point tracks and the in-frame check
 
 
 @pytest.fixture(scope="module", params=task_names())
@@ -59,20 +65,9 @@ def test_wide_view_space_frames_the_task_over_a_whole_expert_episode(env):
     # The key points do not depend on the camera, so one expert episode (seed 0) is projected
     # through 200 `wide` cameras (those seeds 1000-1199 draw), at every step, at the policy's 64 px
     # (benchmarks/framing.py pairs 40 episodes with their own 40 cameras: a coarser estimate).
-    obs, _ = env.reset(0)
-    track, done = [], False
-    while True:
-        track.append([kp.position for kp in env.task.key_points(env.scene).values()])
-        if done:
-            break
-        obs, _, term, trunc, _ = env.step(env.expert.act(obs))
-        done = term or trunc
-    pts = np.asarray(track).reshape(-1, 3)
-    vs, inside = env.task.spaces()["wide"], []
-    for seed in range(1000, 1200):
-        cam = vs.sample(np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2]), 64, 64)
-        uv, z = geo.project_base_points(pts, cam.extrinsics, cam.intrinsics)
-        inside.append(bool(np.all((z > 0) & (uv >= 1).all(1) & (uv <= 62).all(1))))
+    track, _ = framing.keypoint_track(env, 0)
+    vs = env.task.spaces()["wide"]
+    inside = [framing.in_frame(track, episode_camera(vs, seed, 64, 64))[0] for seed in range(1000, 1200)]
     assert np.mean(inside) >= 0.95, f"{env.task.name}: the expert in frame for only {np.mean(inside):.0%} of wide cameras"
 
 

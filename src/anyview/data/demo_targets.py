@@ -44,7 +44,8 @@ import numpy as np
 from anyview import geometry as geo
 from anyview.errors import BadConfigError
 
-COMPONENTS = ("next_event", "next_turn", "end", "ahead<N>", "<component>@x|y|z")
+_NAMED = ("next_event", "next_turn", "end")  # the components without a parameter
+COMPONENTS = (*_NAMED, "ahead<N>", "<component>@x|y|z")
 _AHEAD = re.compile(r"ahead([1-9][0-9]*)$")
 _AXES = {"x": 0, "y": 1, "z": 2}
 AXIS_M = 0.05  # metres along the tool axis: a 10 deg turn moves the point 9 mm, a grasp error's size
@@ -59,7 +60,7 @@ def parse_spec(spec: str) -> list[str]:
         raise BadConfigError(f"policy.aux_demo_target {spec!r}: join components with '+', from {', '.join(COMPONENTS)}")
     for p in parts:
         base, at, axis = p.partition("@")
-        if (at and axis not in _AXES) or (base not in ("next_event", "next_turn", "end") and not _AHEAD.match(base)):
+        if (at and axis not in _AXES) or (base not in _NAMED and not _AHEAD.match(base)):
             raise BadConfigError(f"policy.aux_demo_target: unknown component {p!r}; choose from {', '.join(COMPONENTS)}")
     if len(set(parts)) != len(parts):
         raise BadConfigError(f"policy.aux_demo_target {spec!r} names a component twice")

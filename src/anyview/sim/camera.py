@@ -130,11 +130,10 @@ class Camera:
     def project(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return geo.project_base_points(points_base, self.extrinsics, self.intrinsics)
 
-    def sees(self, region: Box, margin: float | None = None) -> bool:
+    def sees(self, region: Box, margin: float = MUST_SEE_MARGIN) -> bool:
         """Whether the whole of ``region`` is in front of the camera and inside the image with
         ``margin`` (a fraction of its size) free at the border. The corners suffice: a box is
         convex, and so is its image under a projection it lies wholly in front of."""
-        margin = MUST_SEE_MARGIN if margin is None else margin
         uv, z = self.project(region.corners())
         size = np.array([self.width, self.height], dtype=np.float64)
         lo, hi = margin * size - 0.5, (1.0 - margin) * size - 0.5

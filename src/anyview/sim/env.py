@@ -35,6 +35,17 @@ CALIB_DIM = 7
 STATE_QUAT_REF = np.array([0.0, 1.0, 0.0, 0.0])
 
 
+def episode_streams(seed: int) -> list[np.random.SeedSequence]:
+    """The independent streams of an episode's seed: scene, robot start, camera."""
+    return np.random.SeedSequence(int(seed)).spawn(3)
+
+
+def episode_camera(view_space: ViewSpace, seed: int, width: int, height: int) -> Camera:
+    """The camera :meth:`FreeViewEnv.reset` draws for ``seed`` from ``view_space``, without a
+    simulator: a view space can be scored on many seeds' cameras at the cost of a projection."""
+    return view_space.sample(np.random.default_rng(episode_streams(seed)[2]), width, height)
+
+
 class FreeViewEnv:
     """A robosuite task with a free-view RGB-D camera and SPEC §3 observations and actions."""
 
@@ -121,7 +132,7 @@ class FreeViewEnv:
         """Start the episode of ``seed``; ``camera`` overrides the sampled viewpoint;
         ``object_spread`` < 1 places the objects within that central fraction of the task's
         ranges (see :mod:`anyview.sim.placement`)."""
-        scene_ss, robot_ss, camera_ss = np.random.SeedSequence(int(seed)).spawn(3)
+        scene_ss, robot_ss, camera_ss = episode_streams(seed)
         self._rs.reset()  # mj_resetData + robot to its home pose + controller reset
         s = self.scene
         q0 = self._init_qpos + np.random.default_rng(robot_ss).uniform(-1, 1, len(self._init_qpos)) * self.init_joint_noise
