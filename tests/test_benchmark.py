@@ -77,6 +77,29 @@ def test_hashes_ignore_how_jobs_run_and_suites_share_jobs():
     assert plane.name.startswith("pm_dp_plane-")
 
 
+def test_lr_suite_takes_any_method_and_reuses_the_presets_own_rate():
+    (t,) = build_suite("lr", "cpu", ["pick_cube"], ["pm_dp"])
+    runs = {c.fields["lr"]: c.job.deps[0] for c in t.cells}
+    # the cpu preset's own 5e-4 is pm_dp's run of every other suite; the other two override it
+    assert runs[5e-4].hash == Builder(SCALES["cpu"]).method_run("pm_dp", "pick_cube").hash
+    assert [o for o in runs[1e-4].config["overrides"] if o.startswith("lr=")] == ["lr=1e-4"]
+    assert len({r.hash for r in runs.values()}) == 3 and t.title == "Table 8: learning rate, PM-DP (ours)" and not t.paper
+    (dp,) = build_suite("lr", "cpu")  # the paper's table: DP, three tasks, its numbers beside
+    assert len(dp.cells) == 9 and dp.paper[("1e-4", "push_stick")] == 60
+
+
+def test_background_suite_trains_each_method_with_and_without_removal_on_one_store():
+    (t,) = build_suite("background", "cpu")
+    runs = {(c.fields["method"], c.col): c.job.deps[0] for c in t.cells}
+    assert sorted(runs) == [(m, c) for m in ("dp", "pm_dp") for c in ("background removed", "with background")]
+    assert len({r.deps[0].hash for r in runs.values()}) == 1  # one store, pick_cube_clutter's
+    assert runs["dp", "with background"].deps[0].config["task"] == "pick_cube_clutter"
+    for m in ("dp", "pm_dp"):
+        kept, removed = runs[m, "with background"].config["overrides"], runs[m, "background removed"].config["overrides"]
+        assert "policy.background_removal=workspace" in removed and set(removed) - set(kept) == {"policy.background_removal=workspace"}
+    assert t.paper[("DP", "background removed")] == 38 and "real robot" in t.note
+
+
 def test_crossfit_trains_stage_2_on_the_other_half_of_the_seeds():
     cells = build_suite("crossfit", "cpu")[0].cells
     runs = {c.fields["method"]: c.job.deps[0] for c in cells}
@@ -108,7 +131,7 @@ def test_refusals(tiny, tmp_path):
         with pytest.raises(AnyviewError, match=msg):
             run_benchmark(args.pop("suite"), args.pop("scale"), tmp_path / "b", **args, progress=False)
     with pytest.raises(AnyviewError, match="takes no --methods"):
-        run_benchmark("lr", "cpu", tmp_path / "b", methods=["dp"], progress=False)
+        run_benchmark("calib_free", "cpu", tmp_path / "b", methods=["dp"], progress=False)
     assert not (tmp_path / "b").exists()
     r = subprocess.run([sys.executable, "-m", "anyview", "benchmark", "--suite", "nope", "--out", str(tmp_path / "c")],
                        capture_output=True, text=True, check=False)  # fmt: skip

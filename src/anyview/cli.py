@@ -502,7 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
         "their configuration: rerunning reuses what is unchanged and resumes what was interrupted.",
     )
     s.add_argument("--suite", required=True, help="table2 | structure | view_space | any_view | data_size | lr | calib_noise | "
-                   "sampler | multi_view | crossfit | calib_free (see docs/benchmark.md)")  # fmt: skip
+                   "sampler | multi_view | background | crossfit | calib_free (see docs/benchmark.md)")  # fmt: skip
     s.add_argument("--scale", default="cpu", help="cpu (laptop: 64 px, small CNN, 300 episodes, 6,400 steps) or paper (256 px, "
                    "ResNet-18, the paper's episode counts) (default: cpu)")  # fmt: skip
     s.add_argument("--out", required=True, help="benchmark folder (shared by suites: their common jobs run once)")

@@ -377,10 +377,28 @@ def data_size(b: Builder, tasks, methods) -> list[Table]:
 LRS = ("1e-4", "5e-4", "8e-4")
 
 
+def _preset_lr(preset: str) -> float:
+    from anyview.train.config import load_preset  # the preset file, read as a training would
+
+    return float(load_preset(preset)["lr"])
+
+
 def lr(b: Builder, tasks, methods) -> list[Table]:
-    cells = [Cell(x, t, b.eval(b.train("dp", b.dataset(t), overrides=(f"lr={x}",))), {"task": t, "method": "dp", "lr": float(x)})
-             for x in LRS for t in tasks]  # fmt: skip
-    return [Table("Table 8: learning rate, DP", list(LRS), list(tasks), cells, PAPER_TABLE8)]
+    """Table 8 per method: rows the learning rate, columns the tasks. The rate a task's preset
+    already has is that preset's own run (no override, so the cell is the method's run in every
+    other suite, not a second training of the same recipe)."""
+    tables = []
+    for m in methods:
+        cells = []
+        for x in LRS:
+            for t in tasks:
+                budget = b.scale.task_budgets.get(t)
+                own = abs(_preset_lr(budget.preset if budget and budget.preset else b.scale.preset) - float(x)) < 1e-12
+                run = b.method_run(m, t) if own else b.train(m, b.dataset(t), overrides=(f"lr={x}",))
+                cells.append(Cell(x, t, b.eval(run), {"task": t, "method": m, "lr": float(x)}))
+        tables.append(Table(f"Table 8: learning rate, {LABEL[m]}", list(LRS), list(tasks), cells,
+                            PAPER_TABLE8 if m == "dp" else {}))  # fmt: skip
+    return tables
 
 
 TRAIN_NOISE = (0.0, 0.01, 0.1)
@@ -434,6 +452,29 @@ def sampler(b: Builder, tasks, methods) -> list[Table]:
     return [
         Table("Samplers: DDPM / DDIM for the diffusion policies, Euler for the flow policies", rows, list(tasks), cells)
     ]
+
+
+BG_REMOVAL = "policy.background_removal=workspace"
+BG_COLS = ("with background", "background removed")
+# The paper's Table 13 is from its real robot (R.P.C., a real pick-cube); ours is the simulated
+# pick_cube_clutter (random floor and wall textures, 8 distractors outside the workspace), so the
+# two are beside each other for their direction, not their values.
+PAPER_TABLE13 = _grid(("DP", "Cal. DP"), BG_COLS, [(10, 38), (18, 46)])
+
+
+def background(b: Builder, tasks, methods) -> list[Table]:
+    """Table 13: each method trained and evaluated with the background as it is, and with
+    everything outside the task's workspace box blanked (``--background-removal workspace``, in
+    training and, from the checkpoint, in evaluation); the same store for both."""
+    tables = []
+    for t in tasks:
+        cells = [Cell(LABEL[m], c, b.eval(b.train(m, b.dataset(t), overrides=ov)),
+                      {"task": t, "method": m, "background_removal": "workspace" if ov else "none"})
+                 for m in methods for c, ov in zip(BG_COLS, ((), (BG_REMOVAL,)), strict=True)]  # fmt: skip
+        tables.append(Table(f"Table 13 (in simulation): {t}, background removal", [LABEL[m] for m in methods],
+                            list(BG_COLS), cells, PAPER_TABLE13,
+                            "paper: its real robot's R.P.C. (pick a cube), DP and Cal. DP"))  # fmt: skip
+    return tables
 
 
 CURRICULUM = ("policy.calib_noise=0.1", "policy.calib_noise_schedule=curriculum")
@@ -526,9 +567,10 @@ SUITES = {
     "view_space": Suite(view_space, ("pick_cube", "classify_fruits"), ("dp", "cal_dp"), "observation-space ablation and train/test mismatch (Tables 4, 6, 7)"),
     "any_view": Suite(any_view, ("pick_cube", "push_stick"), ("pm_dp", "dp", "cal_dp_lifted_scratch"), "train on default and on wide, test on default, wide, paper and y2 (issue 35)"),
     "data_size": Suite(data_size, ("pick_cube",), WORKING, "success and training time against the number of episodes (Figure 6)"),
-    "lr": Suite(lr, ("pick_cube", "classify_fruits", "push_stick"), None, "DP learning rate (Table 8)"),
+    "lr": Suite(lr, ("pick_cube", "classify_fruits", "push_stick"), ("dp",), "learning rate (Table 8; the paper's DP, any method with --methods)"),
     "calib_noise": Suite(calib_noise, _NOISE_TASKS, NOISE_METHODS, "calibration noise in training and at test (Tables 9-11), per calibration user"),
     "sampler": Suite(sampler, ("pick_cube",), None, "DDPM, DDIM and Euler sampling for DP / Cal. DP / FP / Cal. FP"),
+    "background": Suite(background, ("pick_cube_clutter",), ("dp", "pm_dp"), "background removal on the cluttered pick_cube (Table 13, in simulation)"),
     "multi_view": Suite(multi_view, PAPER_TASKS, ("bct", "dp", "dp3", "cal_dp", "cal_dp_lifted_scratch", "pm_dp"), "multi-view stable-object (Table 12)"),
     "crossfit": Suite(crossfit, ("pick_cube",), CROSSFIT_METHODS, "Cal. DP's stage 2 on the other half of the seeds than its stage-1 DP"),
     "calib_free": Suite(calib_free, ("pick_cube",), None, "Cal. DP with an estimated calibration, noise and a noise curriculum (issue 10)"),
