@@ -456,7 +456,7 @@ def sampler(b: Builder, tasks, methods) -> list[Table]:
 
 BG_REMOVAL = "policy.background_removal=workspace"
 BG_COLS = ("with background", "background removed")
-# The paper's Table 13 is from its real robot (R.P.C., a real pick-cube); ours is the simulated
+# The paper's Table 13 is from its real robot (R.P.C., "real pick cup": a paper cup onto a plate); ours is the simulated
 # pick_cube_clutter (random floor and wall textures, 8 distractors outside the workspace), so the
 # two are beside each other for their direction, not their values.
 PAPER_TABLE13 = _grid(("DP", "Cal. DP"), BG_COLS, [(10, 38), (18, 46)])
@@ -473,7 +473,7 @@ def background(b: Builder, tasks, methods) -> list[Table]:
                  for m in methods for c, ov in zip(BG_COLS, ((), (BG_REMOVAL,)), strict=True)]  # fmt: skip
         tables.append(Table(f"Table 13 (in simulation): {t}, background removal", [LABEL[m] for m in methods],
                             list(BG_COLS), cells, PAPER_TABLE13,
-                            "paper: its real robot's R.P.C. (pick a cube), DP and Cal. DP"))  # fmt: skip
+                            "paper: its real robot's R.P.C. (a paper cup picked and placed on a plate), DP and Cal. DP"))  # fmt: skip
     return tables
 
 
