@@ -253,9 +253,14 @@ class Builder:
         if method in CAL_BASE and "policy.cal_mode=from_scratch" not in (*own, *stage2):
             init = (self.train(CAL_BASE[method], stage1_data or data, overrides),)
         ov = (*common, *own, *s.method_overrides.get(method, ()), *stage2)
-        cfg = {"policy": policy, "preset": budget.preset if budget and budget.preset else s.preset, "overrides": list(ov)}
+        cfg = {"policy": policy, "preset": self.preset_for(data.config["task"]), "overrides": list(ov)}
         run_args = (f"threads={self.threads}",) if self.threads else ()
         return make_job("train", f"{method}-{data.config['task']}", cfg, (data, *init), run_args=run_args)
+
+    def preset_for(self, task: str) -> str:
+        """The preset a training on ``task`` starts from: its budget's, else the scale's."""
+        budget = self.scale.task_budgets.get(task)
+        return budget.preset if budget and budget.preset else self.scale.preset
 
     def eval(self, run: Job, protocol: str = "free-view", calib_noise: float = 0.0, view_space: str | None = None,
              sampler: str | None = None, inference_steps: int | None = None, n_views: int = 5,
@@ -387,13 +392,13 @@ def lr(b: Builder, tasks, methods) -> list[Table]:
     """Table 8 per method: rows the learning rate, columns the tasks. The rate a task's preset
     already has is that preset's own run (no override, so the cell is the method's run in every
     other suite, not a second training of the same recipe)."""
+    own_lr = {t: _preset_lr(b.preset_for(t)) for t in tasks}  # each preset file read once
     tables = []
     for m in methods:
         cells = []
         for x in LRS:
             for t in tasks:
-                budget = b.scale.task_budgets.get(t)
-                own = abs(_preset_lr(budget.preset if budget and budget.preset else b.scale.preset) - float(x)) < 1e-12
+                own = abs(own_lr[t] - float(x)) < 1e-12
                 run = b.method_run(m, t) if own else b.train(m, b.dataset(t), overrides=(f"lr={x}",))
                 cells.append(Cell(x, t, b.eval(run), {"task": t, "method": m, "lr": float(x)}))
         tables.append(Table(f"Table 8: learning rate, {LABEL[m]}", list(LRS), list(tasks), cells,
