@@ -166,7 +166,6 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, jobs_in_process, tmp_path
     assert re.search(r"\| lift_cube \| 100\.0% \(2 of 2\) \| [0-9.]+, [0-9]+, [0-9.]+ \|", md)
 
     # The published copy (benchmarks/publish_benchmark.py) keeps every link of results.md, not the stores.
-    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
     from publish_benchmark import publish
 
     pub = tmp_path / "pub"
@@ -254,7 +253,6 @@ def test_paired_margin_is_episode_by_episode_and_its_interval_is_stable():
 
 
 def test_restore_brings_back_finished_jobs_only_and_overwrites_nothing(tmp_path):
-    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
     from publish_benchmark import restore
 
     pub, root = tmp_path / "pub", tmp_path / "root"
@@ -278,7 +276,6 @@ def test_restore_brings_back_finished_jobs_only_and_overwrites_nothing(tmp_path)
 
 
 def test_commands_log_is_merged_both_ways_without_repeats(tmp_path):
-    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
     from publish_benchmark import merge_logs, publish, restore
 
     assert merge_logs(["a", "b", "c"], ["b", "c", "d"]) == ["a", "b", "c", "d"]  # ran on after a copy

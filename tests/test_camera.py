@@ -1,8 +1,5 @@
 """View spaces: sampling stays in its boxes, follows volume, is seeded; bad spaces are refused."""
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -143,7 +140,6 @@ def test_a_space_with_a_region_it_must_see_draws_only_cameras_that_see_it():
 def test_the_wide_region_holds_the_expert_over_a_whole_episode(task):
     # The region `wide` must see was measured on episodes 0-59; an episode outside them stays in it,
     # so every `wide` camera keeps the gripper and the task objects in frame throughout.
-    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
     from framing import keypoint_tracks
 
     from anyview.sim.tasks import make_task

@@ -1,18 +1,13 @@
 """Every registered task: its expert succeeds, doing nothing fails, and the default view space
 keeps the gripper and all task objects in the picture."""
 
-import sys
-from pathlib import Path
-
+import framing  # benchmarks/framing.py (on the path through pyproject): the expert's key-point tracks and the in-frame check
 import numpy as np
 import pytest
 
 from anyview import geometry as geo
 from anyview.sim.env import FreeViewEnv, episode_camera
 from anyview.sim.tasks import TASKS, make_task, task_names
-
-sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-import framing  # benchmarks/ is not a package: the expert's key-point tracks and the in-frame check
 
 
 @pytest.fixture(scope="module", params=task_names())
