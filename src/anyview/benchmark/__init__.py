@@ -9,9 +9,10 @@ results.md always shows all of them, and jobs they share run once.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
-from anyview.benchmark.jobs import Job, closure, pending, run_job, stale_presets
+from anyview.benchmark.jobs import Job, closure, pending, run_jobs, stale_presets
 from anyview.benchmark.report import write_report
 from anyview.benchmark.suites import SCALES, SUITES, Table, build_suite
 from anyview.errors import BadConfigError
@@ -44,7 +45,7 @@ def register(root: Path, asked: dict) -> dict:
         prev = reg.get(key)
         reg[key] = {**args, "tasks": _union(prev["tasks"], args["tasks"]) if prev else args["tasks"],
                     "methods": _union(prev["methods"], args["methods"]) if prev else args["methods"]}  # fmt: skip
-    tmp = root / "suites.json.tmp"
+    tmp = root / f"suites.json.{os.getpid()}.tmp"  # another process may write it too
     tmp.write_text(json.dumps(reg, indent=2))
     tmp.replace(root / "suites.json")
     return reg
@@ -100,16 +101,28 @@ def run_benchmark(suite: str, scale: str, out: str | Path, tasks: list[str] | No
         from tqdm import tqdm
 
         bar = tqdm(total=len(todo), desc=f"benchmark {suite}", unit="job", disable=not progress)
-        try:
-            for i, j in enumerate(todo, 1):
+        started = 0
+
+        def event(what: str, j: Job, info: dict | None) -> None:
+            nonlocal started
+            if what == "start":
+                started += 1
                 bar.set_postfix_str(f"{j.kind} {j.name}")
-                bar.write(f"[{i}/{len(todo)}] {j.kind} {j.name}: {j.command(root)}\n    log: {j.log(root)}")
-                ran.append(run_job(j, root))
+                bar.write(f"[{started}/{len(todo)}] {j.kind} {j.name}: {j.command(root)}\n    log: {j.log(root)}")
+            elif what == "waiting":
+                who = f"pid {info.get('pid')} on {info.get('host')}" if info and info.get("pid") else "another process"
+                bar.set_postfix_str(f"waiting: {info.get('name', j.name) if info else j.name} runs in {who}")
+            else:  # done here, or skipped: finished by another process
                 bar.update()
+                if what == "skipped":
+                    bar.write(f"{j.kind} {j.name}: finished by another process")
                 try:
                     report()  # partial results are readable while the rest runs
                 except Exception as e:  # noqa: BLE001 - a report bug must not stop the jobs still to run
                     bar.write(f"warning: the report could not be written ({type(e).__name__}: {e}); the jobs go on")
+
+        try:
+            ran = run_jobs(todo, root, on_event=event)
         finally:
             bar.close()
     report()

@@ -243,12 +243,16 @@ def write_report(root: Path, suites: dict[str, tuple[dict, list[Table]]]) -> tup
             md.append("")
         rows += csv_rows(name, tables, root)
     md_path, csv_path = root / "results.md", root / "results.csv"
-    md_path.write_text("\n".join(md))
+    # Written aside and moved in: another process on the same folder may be writing them too.
+    tmp_md, tmp_csv = (p.with_name(f"{p.name}.{os.getpid()}.tmp") for p in (md_path, csv_path))
+    tmp_md.write_text("\n".join(md))
     keys: list[str] = []
     for r in rows:
         keys += [k for k in r if k not in keys]
-    with open(csv_path, "w", newline="") as f:
+    with open(tmp_csv, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
+    tmp_md.replace(md_path)
+    tmp_csv.replace(csv_path)
     return md_path, csv_path
