@@ -9,7 +9,8 @@ import time
 
 import pytest
 
-from anyview.benchmark.jobs import JobFailedError, claim, holder, make_job, release, run_jobs
+from anyview.benchmark.jobs import JobFailedError, make_job
+from anyview.benchmark.lanes import claim, holder, release, run_jobs
 
 
 def _jobs():

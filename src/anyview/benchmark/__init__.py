@@ -12,7 +12,8 @@ import json
 import os
 from pathlib import Path
 
-from anyview.benchmark.jobs import Job, closure, pending, run_jobs, stale_presets
+from anyview.benchmark.jobs import Job, closure, pending, stale_presets
+from anyview.benchmark.lanes import run_jobs
 from anyview.benchmark.report import write_report
 from anyview.benchmark.suites import SCALES, SUITES, Table, build_suite
 from anyview.errors import BadConfigError
