@@ -111,6 +111,26 @@ def test_in_sample_evaluates_the_training_scenes_only(trained, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_policy_runs_its_own_executed_actions_per_chunk_unless_told(trained, tmp_path):
+    # policy.n_action_steps is the recipe's choice (plan_path's is not 8); eval takes it unless the
+    # command line names another, and a checkpoint from before the field keeps 8.
+    from anyview.policies.base import PolicyConfig
+    from anyview.policies.loading import load_checkpoint
+
+    ck = load_checkpoint(trained)
+    assert "n_action_steps" not in ck["policy_config"] or ck["policy_config"]["n_action_steps"] == 8
+    ck["policy_config"]["n_action_steps"] = 2
+    two = tmp_path / "two.pt"
+    torch.save(ck, two)
+    kw = {"episodes": 1, "seed": 5000, "workers": 1}
+    assert evaluate(EvalConfig(str(two), "lift_cube", **kw), tmp_path / "own", progress=False)["n_action_steps"] == 2
+    assert evaluate(EvalConfig(str(two), "lift_cube", n_action_steps=4, **kw), tmp_path / "told", progress=False)["n_action_steps"] == 4
+    assert evaluate(EvalConfig(str(trained), "lift_cube", **kw), tmp_path / "old", progress=False)["n_action_steps"] == 8
+    for bad in (0, 9):
+        with pytest.raises(AnyviewError, match=f"policy.n_action_steps must be in 1..horizon=8, got {bad}"):
+            PolicyConfig.from_dict({"n_action_steps": bad})
+
+
 def test_sampler_override_changes_sampling_not_weights(trained):
     from anyview.train import load_policy
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +50,7 @@ class EvalConfig:
     # (the camera's centre moved, its orientation turned), directions drawn per episode.
     calib_error: str | None = None
     view_space: str | None = None  # None: the training store's view space
-    n_action_steps: int = 8
+    n_action_steps: int | None = None  # None: the policy's own (policy.n_action_steps; 8 before it existed)
     workers: int = 2
     videos: int = 0
     image_size: int | None = None  # reference agents only (policies use their own)
@@ -95,7 +95,7 @@ def describe_checkpoint(checkpoint: str) -> dict:
     ck = load_checkpoint(checkpoint)
     pc = ck.get("policy_config") or {}
     return {"policy": pc.get("policy"), "n_obs": pc.get("n_obs", 8), "horizon": pc.get("horizon", 8),
-            "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
+            "n_action_steps": pc.get("n_action_steps", 8), "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
             "background_removal": pc.get("background_removal", "none"),
             "privileged": bool(pc.get("privileged", False)), "train_labels": train_labels(pc.get("policy"), pc)}  # fmt: skip
 
@@ -111,6 +111,7 @@ def describe_server(url: str, token_file: str | None = None) -> dict:
         client.close()
     data = {k: v for k, v in (("task", h.get("task")), ("view_space", h.get("view_space")), ("seeds", h.get("train_seeds"))) if v}
     return {"policy": h["policy"], "n_obs": h["n_obs"], "horizon": h["horizon"], "image_size": h["image_size"],
+            "n_action_steps": h.get("n_action_steps", 8),
             "data": data, "step": h.get("train_step"), "background_removal": h.get("background_removal", "none"),
             "privileged": bool(h.get("privileged")), "checkpoint_file": h.get("checkpoint"),
             "train_labels": h.get("train_labels"),  # None: a server older than the field
@@ -305,6 +306,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
 
     out = Path(out)
     desc = _describe(cfg)
+    if cfg.n_action_steps is None:  # the policy's own; reference agents (no such field) keep 8
+        cfg = replace(cfg, n_action_steps=int(desc.get("n_action_steps", 8)))
     stable = TASKS[cfg.task].stable_spread if cfg.task in TASKS else 1.0
     specs = episode_specs(cfg.protocol, cfg.episodes, cfg.seed, cfg.n_views, stable) if cfg.protocol in PROTOCOLS else []
     view_space = _validate(cfg, desc, [s.seed for s in specs])

@@ -55,7 +55,7 @@ class ServeConfig:
     estimator: str | None = None
     device: str = "auto"  # auto: cuda when there is one, else cpu
     threads: int = 1  # torch intra-op threads of the model thread (the evaluator uses 1)
-    n_action_steps: int = 8
+    n_action_steps: int | None = None  # None: the policy's own (policy.n_action_steps)
     max_message_bytes: int | None = None  # None: default_message_limit of the policy's image size
     max_sessions: int = 32
     use_ema: bool = True

@@ -58,7 +58,7 @@ class ServedPolicy:
         }  # fmt: skip
 
 
-def load_served(checkpoint: str, estimator: str | None = None, device: str = "cpu", n_action_steps: int = 8,
+def load_served(checkpoint: str, estimator: str | None = None, device: str = "cpu", n_action_steps: int | None = None,
                 use_ema: bool = True) -> ServedPolicy:  # fmt: skip
     """Load a policy checkpoint (and an optional calibration estimator) for serving; refuses a
     checkpoint that cannot be served before anything listens."""
@@ -68,6 +68,8 @@ def load_served(checkpoint: str, estimator: str | None = None, device: str = "cp
     desc = describe_checkpoint(checkpoint)
     if desc["policy"] == "calib_est":
         raise BadConfigError(f"{checkpoint} is a calibration estimator: serve a policy with --checkpoint and pass it as --estimator")
+    if n_action_steps is None:  # the policy's own (policy.n_action_steps)
+        n_action_steps = int(desc["n_action_steps"])
     if not 1 <= n_action_steps <= desc["horizon"]:
         raise BadConfigError(f"--n-action-steps must be in [1, {desc['horizon']}] (the policy's horizon), got {n_action_steps}")
     policy = load_policy(checkpoint, use_ema=use_ema).to(device)
