@@ -12,7 +12,8 @@ source .venv/bin/activate
 export MUJOCO_GL=egl OMP_WAIT_POLICY=PASSIVE
 L=outputs/labels P=outputs/action_steps
 for what in ${WHAT:-plan_path:pm_dp-plan_path-next_turn arrange_bottle:pm_dp-arrange_bottle-next_event-fast90ep strike_ball:pm_dp-strike_ball-next_event}; do
-  task=${what%%:*} run=$L/${what##*:}
+  task=${what%%:*} run=${what#*:}
+  [[ $run == */* ]] || run=$L/$run  # a bare name is a run of docs/results/labels
   [ -d $run/checkpoints ] || JOBS=pm_dp:$task bash docs/results/labels/run_more.sh
   ev() {  # n seed -> successes of 50
     local out=$P/$task/n$1-$2
