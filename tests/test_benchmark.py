@@ -407,7 +407,7 @@ def test_a_task_budget_resolves_to_the_epochs_and_steps_it_states(tmp_path, caps
     from anyview.train.loop import planned_steps
 
     scale = SCALES["cpu"]
-    (budget,) = scale.task_budgets.values()
+    budget = scale.task_budgets["arrange_bottle"]
     b = Builder(scale)
     bottle, cube = b.method_run("pm_dp", "arrange_bottle"), b.method_run("pm_dp", "pick_cube")
     assert bottle.config["preset"] == "cpu_fast" and cube.config["preset"] == "cpu"
@@ -432,3 +432,11 @@ def test_a_task_budget_resolves_to_the_epochs_and_steps_it_states(tmp_path, caps
     assert all("--preset cpu " in ln and "max_steps=9600" not in ln for ln in lines if ln is not long)
     with pytest.raises(Exception, match="batch size 128 is larger"):
         planned_steps(100, 128, 90, None)
+    # plan_path's budget changes no length (epochs None): the scale's preset and 6,400 steps, and
+    # its policies execute 1 action of each chunk, which `anyview eval` then takes from the run.
+    path = b.method_run("pm_dp", "plan_path")
+    assert scale.task_budgets["plan_path"].epochs is None and path.config["preset"] == "cpu"
+    on_path = apply_overrides(load_preset("cpu"), path.config["overrides"])
+    assert on_path["max_steps"] == 6400 and on_path["policy"]["n_action_steps"] == 1
+    assert apply_overrides(load_preset("cpu"), b.method_run("dp", "plan_path").config["overrides"])["policy"]["n_action_steps"] == 1
+    assert "--n-action-steps" not in b.eval(path).command(tmp_path)

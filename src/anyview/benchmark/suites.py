@@ -60,10 +60,11 @@ class TaskBudget:
     ``preset`` replaces the scale's for that task's trainings and ``overrides`` follow the scale's
     own (so a cap here wins over the scale's cap); a method's own overrides come after both (a
     calibration policy's stage-2 steps stay its own). ``epochs`` is what the budget is meant to
-    give, checked against the resolved configuration by the tests; ``why`` is the measurement
-    that asked for it."""
+    give, checked against the resolved configuration by the tests (None: the scale's training
+    length, the budget changing something else, e.g. ``policy.n_action_steps``); ``why`` is the
+    measurement that asked for it."""
 
-    epochs: int
+    epochs: int | None = None
     preset: str | None = None
     overrides: tuple[str, ...] = ()
     why: str = ""
@@ -129,10 +130,15 @@ SCALES = {
         # the presets' own 90 epochs (cpu_fast: batch 128, 9,540 steps, 41.5 min on 2 cores; chosen
         # on the development seeds, docs/results/labels). plan_path's 90 epochs gave 34% against
         # 26%, inside both intervals, so it keeps the scale's budget.
+        # plan_path's policies execute 1 action of each chunk, not 8: pm_dp (its `next_turn` run) sinks
+        # 54% of the development episodes at 1 against 36% at 8, and 66% against 42% of the test
+        # episodes. Evaluation only, so the training is the scale's; arrange_bottle and insert_stick
+        # gained nothing from it (docs/results/action_steps).
         task_budgets={
             "arrange_bottle": TaskBudget(
                 90, "cpu_fast", ("max_steps=9600",), "docs/results/labels#arrange_bottle-the-training-length-closes-the-gap"
             ),
+            "plan_path": TaskBudget(None, None, ("policy.n_action_steps=1",), "docs/results/action_steps"),
         },
     ),
     # The paper: 300 episodes per task (Table 2), 256 px, ResNet-18, 1,200 + 200 epochs.
