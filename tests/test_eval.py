@@ -118,7 +118,7 @@ def test_a_policy_runs_its_own_executed_actions_per_chunk_unless_told(trained, t
     from anyview.policies.loading import load_checkpoint
 
     ck = load_checkpoint(trained)
-    assert "n_action_steps" not in ck["policy_config"] or ck["policy_config"]["n_action_steps"] == 8
+    assert ck["policy_config"].get("n_action_steps") is None
     ck["policy_config"]["n_action_steps"] = 2
     two = tmp_path / "two.pt"
     torch.save(ck, two)
@@ -129,6 +129,7 @@ def test_a_policy_runs_its_own_executed_actions_per_chunk_unless_told(trained, t
     for bad in (0, 9):
         with pytest.raises(AnyviewError, match=f"policy.n_action_steps must be in 1..horizon=8, got {bad}"):
             PolicyConfig.from_dict({"n_action_steps": bad})
+    assert PolicyConfig.from_dict({"horizon": 4}).n_action_steps is None  # unset: 8, or a shorter horizon
 
 
 def test_sampler_override_changes_sampling_not_weights(trained):

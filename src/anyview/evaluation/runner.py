@@ -50,7 +50,7 @@ class EvalConfig:
     # (the camera's centre moved, its orientation turned), directions drawn per episode.
     calib_error: str | None = None
     view_space: str | None = None  # None: the training store's view space
-    n_action_steps: int | None = None  # None: the policy's own (policy.n_action_steps; 8 before it existed)
+    n_action_steps: int | None = None  # None: the policy's own (policy.n_action_steps; else 8, or its shorter horizon)
     workers: int = 2
     videos: int = 0
     image_size: int | None = None  # reference agents only (policies use their own)
@@ -95,7 +95,7 @@ def describe_checkpoint(checkpoint: str) -> dict:
     ck = load_checkpoint(checkpoint)
     pc = ck.get("policy_config") or {}
     return {"policy": pc.get("policy"), "n_obs": pc.get("n_obs", 8), "horizon": pc.get("horizon", 8),
-            "n_action_steps": pc.get("n_action_steps", 8), "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
+            "n_action_steps": pc.get("n_action_steps") or min(8, pc.get("horizon", 8)), "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
             "background_removal": pc.get("background_removal", "none"),
             "privileged": bool(pc.get("privileged", False)), "train_labels": train_labels(pc.get("policy"), pc)}  # fmt: skip
 

@@ -33,8 +33,8 @@ class PolicyConfig:
     # Of each predicted chunk, how many actions run before the policy predicts again: at test time
     # only (`anyview eval` and `anyview serve` default to it; their --n-action-steps replaces it).
     # Kept with the policy because the best value is the task's: plan_path's pm_dp sinks 42% of the
-    # test episodes at 8 and 66% at 1 (docs/results/action_steps).
-    n_action_steps: int = 8
+    # test episodes at 8 and 66% at 1 (docs/results/action_steps). None: 8, or the horizon if shorter.
+    n_action_steps: int | None = None
     state_dim: int = 9
     action_dim: int = 9
     calib_dim: int = 7
@@ -148,7 +148,7 @@ class PolicyConfig:
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not 1 <= self.n_action_steps <= self.horizon:
+        if self.n_action_steps is not None and not 1 <= self.n_action_steps <= self.horizon:
             raise BadConfigError(f"policy.n_action_steps must be in 1..horizon={self.horizon}, got {self.n_action_steps}")
 
     def to_dict(self) -> dict:
