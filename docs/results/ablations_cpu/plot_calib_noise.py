@@ -18,8 +18,9 @@ PAPER = {0.0: [80, 66, 52, 16, 0], 0.01: [78, 78, 66, 60, 16], 0.1: [72, None, 7
 METHODS = {"pm_dp": "PM-DP", "cal_dp_lifted_scratch": "lifted Cal. DP", "cal_dp": "Cal. DP (cpu)"}
 COLOURS = {0.0: "tab:blue", 0.01: "tab:orange", 0.1: "tab:green"}
 
-rows = [r for r in csv.DictReader(open(HERE / "results.csv"))
-        if r["suite"].startswith("calib_noise") and r["cfg_task"] == "push_stick" and r["pc_success"]]  # fmt: skip
+with open(HERE / "results.csv") as f:
+    rows = [r for r in csv.DictReader(f)
+            if r["suite"].startswith("calib_noise") and r["cfg_task"] == "push_stick" and r["pc_success"]]  # fmt: skip
 fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), sharey=True)
 for ax, (m, name) in zip(axes, [*METHODS.items(), ("paper", "the paper's Cal. DP")]):
     for tr, colour in COLOURS.items():
