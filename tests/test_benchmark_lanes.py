@@ -122,3 +122,26 @@ def test_a_dependency_nobody_runs_is_one_clear_error_not_a_hang(tmp_path):
     _gen, a = _jobs()[:2]  # `a` needs `gen`, which is neither done nor in the list nor claimed
     with pytest.raises(JobFailedError, match="a wait on a dependency that is neither done nor running anywhere"):
         run_jobs([a], tmp_path, run=lambda j: _finish(j, tmp_path), sleep=lambda s: None)
+
+
+
+def test_beside_another_runner_trainings_go_before_evaluations(tmp_path, monkeypatch):
+    from anyview.benchmark.jobs import Job
+
+    gen = make_job("generate", "gen", {"n": 0})
+    a, b = make_job("train", "train_a", {"n": 1}, (gen,)), make_job("train", "train_b", {"n": 2}, (gen,))
+    todo = [a, make_job("eval", "eval_a", {"n": 3}, (a,)), b, make_job("eval", "eval_b", {"n": 4}, (b,))]
+    done = {"gen"}
+    monkeypatch.setattr(Job, "done", lambda self, root: self.name in done)  # no real outputs needed
+
+    def run(job):
+        done.add(job.name)
+        return {"name": job.name}
+
+    alone = [x["name"] for x in run_jobs(todo, tmp_path, run=run)]
+    done.intersection_update({"gen"})
+    # a live runner (pid 1 of this host) holds a job of the same folder
+    gen.lock(tmp_path).write_text(json.dumps({"pid": 1, "host": socket.gethostname(), "name": "elsewhere"}))
+    beside = [x["name"] for x in run_jobs(todo, tmp_path, run=run)]
+    assert alone == ["train_a", "eval_a", "train_b", "eval_b"]  # alone: each training's results early
+    assert beside == ["train_a", "train_b", "eval_a", "eval_b"]  # beside: no lane waits on a training

@@ -81,6 +81,19 @@ def release(job: Job, root: Path) -> None:
         lock.unlink(missing_ok=True)
 
 
+def _others_running(root: Path) -> bool:
+    """Whether another live runner holds a job of this folder now."""
+    me = (os.getpid(), socket.gethostname())
+    for lock in (root / "jobs").glob("*.lock"):
+        try:
+            rec = json.loads(lock.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if (rec.get("pid"), rec.get("host")) != me and (rec.get("host") != me[1] or _alive(int(rec.get("pid", -1)))):
+            return True
+    return False
+
+
 def run_jobs(todo: list[Job], root: Path, run: Callable[[Job], dict] | None = None,
              on_event: Callable[[str, Job, dict | None], None] = lambda what, job, info: None,
              poll_s: float = 15.0, sleep: Callable[[float], None] = time.sleep) -> list[dict]:  # fmt: skip
@@ -88,7 +101,10 @@ def run_jobs(todo: list[Job], root: Path, run: Callable[[Job], dict] | None = No
     on the same folder; returns the records of the jobs this process ran.
 
     Each turn takes the first job whose dependencies are done and whose lock this process gets.
-    A job another process finished meanwhile is skipped; when every job left waits on one that
+    Alone, that is ``todo``'s order (each training's evaluations follow it, so results come
+    early); beside another runner, stores and trainings go before evaluations, since an idle lane
+    can take an evaluation at any time but waits for a training. A job another process finished
+    meanwhile is skipped; when every job left waits on one that
     another process holds, this one sleeps ``poll_s`` and looks again. A job whose holder failed
     is simply run here. ``on_event(what, job, info)`` reports "start", "done", "skipped" (finished
     elsewhere) and "waiting" (info: the holder's lock record)."""
@@ -96,7 +112,8 @@ def run_jobs(todo: list[Job], root: Path, run: Callable[[Job], dict] | None = No
     left, ran, stuck = list(todo), [], 0
     while left:
         job, held = None, None
-        for j in list(left):
+        order = sorted(left, key=lambda j: j.kind == "eval") if _others_running(root) else list(left)
+        for j in order:
             if j.done(root):  # finished by another process
                 left.remove(j)
                 on_event("skipped", j, None)
