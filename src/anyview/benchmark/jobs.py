@@ -261,4 +261,3 @@ def run_job(job: Job, root: Path, env: dict[str, str] | None = None) -> dict:
 def _last_line(log: Path) -> str:
     lines = [ln.strip() for ln in log.read_text(errors="replace").replace("\r", "\n").splitlines() if ln.strip()]
     return lines[-1] if lines else "no output"
-

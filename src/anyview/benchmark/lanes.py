@@ -34,7 +34,10 @@ def holder(job: Job, root: Path) -> dict | None:
     """Who holds ``job``'s lock (its record: pid, host, started), or None when nobody does. A
     lock left by a process of this host that is gone (killed, crashed) is removed, so its job can
     be claimed again; one from another host is trusted until deleted by hand."""
-    lock = job.lock(root)
+    return _holder(job.lock(root), job.name)
+
+
+def _holder(lock: Path, name: str) -> dict | None:
     try:
         text = lock.read_text()
         age = time.time() - lock.stat().st_mtime
@@ -46,7 +49,7 @@ def holder(job: Job, root: Path) -> dict | None:
         rec = None
     if rec is None:
         if age < _EMPTY_LOCK_S:
-            return {"pid": None, "host": None, "name": job.name}
+            return {"pid": None, "host": None, "name": name}
     elif rec.get("host") != socket.gethostname() or _alive(int(rec.get("pid", -1))):
         return rec
     lock.unlink(missing_ok=True)
@@ -85,11 +88,8 @@ def _others_running(root: Path) -> bool:
     """Whether another live runner holds a job of this folder now."""
     me = (os.getpid(), socket.gethostname())
     for lock in (root / "jobs").glob("*.lock"):
-        try:
-            rec = json.loads(lock.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue
-        if (rec.get("pid"), rec.get("host")) != me and (rec.get("host") != me[1] or _alive(int(rec.get("pid", -1)))):
+        rec = _holder(lock, lock.stem)
+        if rec is not None and (rec.get("pid"), rec.get("host")) != me:
             return True
     return False
 

@@ -80,7 +80,7 @@ def _describe(cfg: EvalConfig) -> dict:
     if cfg.checkpoint in REFERENCE_AGENTS:
         from anyview.policies.base import train_labels
 
-        return {"policy": cfg.checkpoint, "n_obs": 2, "horizon": 8 if cfg.checkpoint == "random" else 1,
+        return {"policy": cfg.checkpoint, "n_obs": 2, "horizon": 8 if cfg.checkpoint == "random" else 1, "n_action_steps": 8,
                 "image_size": cfg.image_size or 64, "data": {}, "checkpoint_file": None,
                 "train_labels": train_labels(cfg.checkpoint, {})}  # fmt: skip
     return describe_checkpoint(cfg.checkpoint)
@@ -94,8 +94,10 @@ def describe_checkpoint(checkpoint: str) -> dict:
 
     ck = load_checkpoint(checkpoint)
     pc = ck.get("policy_config") or {}
-    return {"policy": pc.get("policy"), "n_obs": pc.get("n_obs", 8), "horizon": pc.get("horizon", 8),
-            "n_action_steps": pc.get("n_action_steps") or min(8, pc.get("horizon", 8)), "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
+    horizon = pc.get("horizon", 8)
+    return {"policy": pc.get("policy"), "n_obs": pc.get("n_obs", 8), "horizon": horizon,
+            "n_action_steps": pc.get("n_action_steps") or min(8, horizon),  # unset: 8, or a shorter horizon
+            "image_size": pc.get("image_size", 64), "data": ck.get("data") or {}, "step": ck.get("step"),
             "background_removal": pc.get("background_removal", "none"),
             "privileged": bool(pc.get("privileged", False)), "train_labels": train_labels(pc.get("policy"), pc)}  # fmt: skip
 
@@ -306,8 +308,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict:
 
     out = Path(out)
     desc = _describe(cfg)
-    if cfg.n_action_steps is None:  # the policy's own; reference agents (no such field) keep 8
-        cfg = replace(cfg, n_action_steps=int(desc.get("n_action_steps", 8)))
+    if cfg.n_action_steps is None:  # the policy's own
+        cfg = replace(cfg, n_action_steps=int(desc["n_action_steps"]))
     stable = TASKS[cfg.task].stable_spread if cfg.task in TASKS else 1.0
     specs = episode_specs(cfg.protocol, cfg.episodes, cfg.seed, cfg.n_views, stable) if cfg.protocol in PROTOCOLS else []
     view_space = _validate(cfg, desc, [s.seed for s in specs])
