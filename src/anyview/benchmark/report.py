@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from anyview.benchmark.jobs import Job
-from anyview.benchmark.summary import eval_info, summary_markdown
 from anyview.benchmark.suites import ABBREV, Table
+from anyview.benchmark.summary import eval_info, summary_markdown
 
 
 def _chain(job: Job) -> list[Job]:
