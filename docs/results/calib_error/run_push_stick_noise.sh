@@ -26,3 +26,7 @@ for pair in pm_dp-push_stick-sigma0.01:pm_dp-push_stick-0cc272f22d pm_dp-push_st
   cell ${pair%%:*} ${pair##*:} err1cm --calib-error 1cm,1deg
   cell ${pair%%:*} ${pair##*:} err3cm --calib-error 3cm,3deg
 done
+# Added after the cells above, before these ran: PM-DP trained exact in the same run, so that each
+# method's three trainings come from one run.
+cell pm_dp-push_stick-sigma0 pm_dp-push_stick-29cd145023 err1cm --calib-error 1cm,1deg
+cell pm_dp-push_stick-sigma0 pm_dp-push_stick-29cd145023 err3cm --calib-error 3cm,3deg
