@@ -20,7 +20,8 @@ for what in strike_ball:outputs/labels/pm_dp-strike_ball-next_event insert_stick
       --sampler ddpm --workers 1 --videos 2 --out $out >&2
     echo $out
   }
-  base=$(n docs/results/action_steps/$task/n8-100000)  # the published DDIM-10 cell s=$(n $(ddpm 100000))
+  base=$(n docs/results/action_steps/$task/n8-100000)  # the published DDIM-10 cell
+  s=$(n $(ddpm 100000))
   echo "$task: DDIM-10 $base/50, DDPM-100 $s/50 (development seeds)"
   if [ $((s - base)) -ge 5 ]; then
     t=$(n $(ddpm 200000))
