@@ -57,7 +57,8 @@ def test_hashes_ignore_how_jobs_run_and_suites_share_jobs():
     assert a.dataset("pick_cube").hash == b.dataset("pick_cube").hash
     # threads is how a training runs: the same job, told to the command only
     ja, jb = a.method_run("pm_dp", "pick_cube"), b.method_run("pm_dp", "pick_cube")
-    assert ja.hash == jb.hash and jb.argv(Path("B"))[-1] == "threads=1" and "threads=1" not in ja.argv(Path("B"))
+    assert ja.hash == jb.hash and "threads=1" in jb.argv(Path("B")) and "threads=1" not in ja.argv(Path("B"))
+    assert ja.argv(Path("B"))[-1] == "checkpoint_every=0"  # no step_N.pt: a suite evaluates the final policy
     assert a.dataset("pick_cube").hash != a.dataset("pick_cube", episodes=50).hash
     t2 = closure([c.job for t in build_suite("table2", "cpu", ["pick_cube"], ["dp", "cal_dp"]) for c in t.cells])
     noise = closure([c.job for t in build_suite("calib_noise", "cpu", ["pick_cube"], ["cal_dp"]) for c in t.cells])
@@ -159,6 +160,7 @@ def test_tiny_table2_end_to_end_reuse_and_resume(tiny, jobs_in_process, tmp_path
     assert "--init" in cal["commands"] and cal["commands"].count("anyview train") == 2
     assert float(cal["train_s"]) > float(next(x for x in rows if x["row"] == "DP")["train_s"]) > 0
     assert (root / "commands.sh").read_text().count("\n") == 5
+    assert not list((root / "runs").rglob("step_*.pt")) and len(list((root / "runs").rglob("last.pt"))) == 2
     assert list((root / "plots").glob("table2_tiny_0.png"))
     # Means, the paired margin on the same seeds, and what the task cost.
     pc = {x["row"]: float(x["pc_success"]) for x in rows}

@@ -163,9 +163,18 @@ def test_fast_run_resumes_exactly_with_sparse_last_checkpoints(store, tmp_path):
     assert [r["loss"] for r in recs] == [r["loss"] for r in ref]
 
 
+@pytest.mark.parametrize(("every", "kept"), [(3, ["step_3.pt", "step_6.pt", "step_9.pt"]), (0, [])])
+def test_periodic_checkpoints_every_n_steps_or_none(store, tmp_path, every, kept):
+    """``checkpoint_every: 0`` (what the benchmark's trainings run with) keeps last.pt alone."""
+    train("dp", store, tmp_path / "run", tiny(checkpoint_every=every), progress=False)
+    got = sorted(p.name for p in (tmp_path / "run/checkpoints").iterdir())
+    assert got == sorted(["last.pt", *kept]) and load_checkpoint(tmp_path / "run/checkpoints/last.pt")["step"] == 9
+
+
 @pytest.mark.parametrize(("key", "value", "match"), [
     ("precision", "fp16", "precision must be one of fp32, bf16"),
     ("last_every", 0, "last_every must be >= 1"),
+    ("checkpoint_every", -1, "checkpoint_every must be >= 0"),
 ])  # fmt: skip
 def test_bad_fast_settings_are_refused_before_training(store, tmp_path, key, value, match):
     with pytest.raises(BadConfigError, match=match):

@@ -260,7 +260,10 @@ class Builder:
             init = (self.train(CAL_BASE[method], stage1_data or data, overrides),)
         ov = (*common, *own, *s.method_overrides.get(method, ()), *stage2)
         cfg = {"policy": policy, "preset": self.preset_for(data.config["task"]), "overrides": list(ov)}
-        run_args = (f"threads={self.threads}",) if self.threads else ()
+        # How a training runs, not what it learns, so not in the hash: the thread count, and no
+        # periodic step_N.pt (12 x ~93 MB per cpu-scale run): a suite evaluates the final policy,
+        # and a resume reads last.pt.
+        run_args = ((f"threads={self.threads}",) if self.threads else ()) + ("checkpoint_every=0",)
         return make_job("train", f"{method}-{data.config['task']}", cfg, (data, *init), run_args=run_args)
 
     def preset_for(self, task: str) -> str:

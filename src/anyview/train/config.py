@@ -30,7 +30,7 @@ class TrainConfig:
     max_steps: int | None = None  # stop each stage after this many steps (smoke runs)
     val_fraction: float = 0.1
     ema: bool = True
-    checkpoint_every: int = 500  # steps between periodic checkpoints step_N.pt
+    checkpoint_every: int = 500  # steps between periodic checkpoints step_N.pt; 0: none (a resume reads last.pt)
     log_every: int = 20
     # Steps between writes of checkpoints/last.pt (None: every log_every steps), and at the last
     # step. A resume is exact from any step; this only sets how many steps a killed run repeats.

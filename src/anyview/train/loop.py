@@ -278,6 +278,8 @@ def train_stage(
         raise BadConfigError(f"precision must be fp32 or bf16 here (auto is resolved by train()), got {cfg.precision!r}")
     if cfg.last_every is not None and cfg.last_every < 1:
         raise BadConfigError(f"last_every must be >= 1 (or null: every log step), got {cfg.last_every}")
+    if cfg.checkpoint_every < 0:
+        raise BadConfigError(f"checkpoint_every must be >= 0 (0: no step_N.pt, last.pt alone), got {cfg.checkpoint_every}")
     opt = torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay, fused=True if cfg.fused_adamw else None)
     steps_per_epoch, total = planned_steps(len(ds), cfg.batch_size, epochs, cfg.max_steps)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg.warmup_steps, total))
@@ -381,7 +383,7 @@ def train_stage(
                 if step % (cfg.last_every or cfg.log_every) == 0 or step == total:
                     checkpoint(last)
                     saved = step
-                if step % cfg.checkpoint_every == 0:
+                if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
                     checkpoint(ckdir / f"step_{step}.pt")
                 if on_step is not None:
                     on_step(step)
