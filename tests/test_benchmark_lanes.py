@@ -124,7 +124,6 @@ def test_a_dependency_nobody_runs_is_one_clear_error_not_a_hang(tmp_path):
         run_jobs([a], tmp_path, run=lambda j: _finish(j, tmp_path), sleep=lambda s: None)
 
 
-
 def test_beside_another_runner_trainings_go_before_evaluations(tmp_path, monkeypatch):
     from anyview.benchmark.jobs import Job
 

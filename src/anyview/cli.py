@@ -232,7 +232,7 @@ SHARED: dict[str, dict] = {
         "type": int,
         "default": None,
         "help": "actions of each predicted chunk executed before predicting again (default: the policy's own, "
-        "policy.n_action_steps of its training: 8 unless its recipe set another)",
+        "policy.n_action_steps of its training: 8, or its horizon if shorter, unless its recipe set another)",
     },
     "--no-ema": {"action": "store_true", "help": "run the raw weights instead of the EMA weights"},
 }
@@ -544,7 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--threads", type=int, default=1, help="torch CPU threads of the model (default: 1, as `anyview eval`: "
                    "the same actions bit for bit)")  # fmt: skip
     _add(s, "--n-action-steps", help="actions of each chunk executed before predicting again; a reset may ask for "
-         "another (default: the policy's own, policy.n_action_steps: 8 unless its recipe set another)")  # fmt: skip
+         "another (default: the policy's own, policy.n_action_steps: 8, or its horizon if shorter, unless its "
+         "recipe set another)")  # fmt: skip
     s.add_argument("--max-message-bytes", type=int, help="larger messages get an error reply, frames over 4x this "
                    "close the connection (default: 4x the largest valid infer, at least 1 MiB)")  # fmt: skip
     s.add_argument("--max-sessions", type=int, default=32, help="connections served at once; more are refused (default: 32)")
