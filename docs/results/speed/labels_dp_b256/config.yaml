@@ -1,0 +1,302 @@
+policy_name: dp
+dataset: outputs/stores/pick_cube_fixed_200.zarr
+task: pick_cube
+train_episodes:
+- 0
+- 1
+- 2
+- 3
+- 4
+- 5
+- 7
+- 8
+- 9
+- 10
+- 11
+- 12
+- 13
+- 14
+- 15
+- 16
+- 17
+- 18
+- 19
+- 20
+- 21
+- 22
+- 23
+- 24
+- 25
+- 26
+- 27
+- 28
+- 29
+- 30
+- 31
+- 32
+- 33
+- 34
+- 35
+- 36
+- 37
+- 38
+- 39
+- 40
+- 41
+- 42
+- 43
+- 44
+- 45
+- 46
+- 47
+- 48
+- 49
+- 50
+- 51
+- 52
+- 53
+- 55
+- 56
+- 57
+- 58
+- 59
+- 60
+- 61
+- 62
+- 63
+- 64
+- 66
+- 67
+- 68
+- 69
+- 70
+- 73
+- 74
+- 75
+- 76
+- 77
+- 78
+- 79
+- 80
+- 81
+- 82
+- 83
+- 84
+- 85
+- 86
+- 87
+- 88
+- 89
+- 93
+- 94
+- 95
+- 96
+- 97
+- 98
+- 99
+- 100
+- 101
+- 102
+- 103
+- 104
+- 106
+- 107
+- 108
+- 109
+- 110
+- 112
+- 113
+- 114
+- 115
+- 116
+- 117
+- 118
+- 119
+- 120
+- 121
+- 122
+- 123
+- 124
+- 125
+- 127
+- 128
+- 129
+- 130
+- 132
+- 133
+- 134
+- 135
+- 136
+- 137
+- 138
+- 139
+- 140
+- 141
+- 143
+- 144
+- 145
+- 146
+- 147
+- 148
+- 149
+- 150
+- 151
+- 153
+- 154
+- 155
+- 156
+- 158
+- 160
+- 161
+- 162
+- 163
+- 164
+- 166
+- 167
+- 169
+- 170
+- 172
+- 173
+- 174
+- 175
+- 176
+- 177
+- 178
+- 180
+- 181
+- 182
+- 183
+- 184
+- 185
+- 186
+- 187
+- 188
+- 189
+- 190
+- 191
+- 192
+- 193
+- 194
+- 195
+- 196
+- 197
+- 198
+- 199
+val_episodes:
+- 6
+- 54
+- 65
+- 71
+- 72
+- 90
+- 91
+- 92
+- 105
+- 111
+- 126
+- 131
+- 142
+- 152
+- 157
+- 159
+- 165
+- 168
+- 171
+- 179
+batch_size: 256
+lr: 0.001
+weight_decay: 1.0e-06
+betas:
+- 0.95
+- 0.999
+warmup_steps: 50
+epochs: 1000
+stage2_epochs: 20
+max_steps: 2400
+val_fraction: 0.1
+ema: true
+checkpoint_every: 500
+log_every: 20
+last_every: 100
+precision: bf16
+fused_adamw: true
+prefetch: true
+view_cache: true
+seed: 0
+threads: 1
+drop_idle_frames: false
+calib_error: null
+policy:
+  policy: dp
+  n_obs: 2
+  n_obs_images: 2
+  horizon: 8
+  n_action_steps: null
+  state_dim: 9
+  action_dim: 9
+  calib_dim: 7
+  privileged: false
+  image_size: 64
+  encoder: small_cnn
+  crop: 56
+  encoder_dim: 128
+  state_embed_dim: 64
+  down_dims:
+  - 64
+  - 128
+  - 256
+  diffusion_step_embed_dim: 64
+  kernel_size: 5
+  n_groups: 8
+  num_train_timesteps: 100
+  num_inference_steps: 10
+  sampler: ddim
+  cal_mode: standard
+  cal_fusion: zero_gate
+  calib_noise: 0.0
+  calib_noise_schedule: constant
+  calib_noise_clean: 0.5
+  calib_noise_ramp: 0.5
+  cal_input: quat
+  cal_lift_encoder: frozen
+  cal_aux_weight: 0.0
+  bct_width: 128
+  bct_layers: 2
+  bct_heads: 4
+  bct_dropout: 0.1
+  bct_gmm_modes: 5
+  bct_min_std: 0.0001
+  act_width: 128
+  act_heads: 4
+  act_enc_layers: 2
+  act_dec_layers: 2
+  act_cvae_layers: 2
+  act_ff_dim: 512
+  act_dropout: 0.1
+  act_latent_dim: 32
+  act_kl_weight: 10.0
+  dp3_crop_lo:
+  - 0.2
+  - -0.4
+  - -0.12
+  dp3_crop_hi:
+  - 0.9
+  - 0.4
+  - 0.5
+  dp3_n_points: 512
+  dp3_point_dim: 64
+  background_removal: none
+  bg_box_lo: null
+  bg_box_hi: null
+  bg_margin: 0.01
+  bg_colour_lo: null
+  bg_colour_hi: null
+  aux_demo_weight: 1.0
+  aux_demo_target: next_event
+  aux_demo_frame: auto
+  aux_demo_dim: 3
+  aux_object_weight: 0.0
+  aux_object_frame: auto
+  aux_objects: all
+  aux_object_dim: 3
+  extra: {}

@@ -1,0 +1,410 @@
+policy_name: pm_dp
+dataset: outputs/stores/pick_cube_default_300.zarr
+task: pick_cube
+train_episodes:
+- 1
+- 2
+- 3
+- 4
+- 6
+- 7
+- 8
+- 9
+- 10
+- 11
+- 12
+- 13
+- 14
+- 15
+- 16
+- 17
+- 18
+- 19
+- 20
+- 21
+- 22
+- 23
+- 24
+- 25
+- 26
+- 27
+- 28
+- 29
+- 30
+- 32
+- 33
+- 34
+- 35
+- 37
+- 38
+- 39
+- 40
+- 42
+- 43
+- 44
+- 45
+- 46
+- 47
+- 48
+- 49
+- 50
+- 51
+- 52
+- 53
+- 54
+- 55
+- 56
+- 57
+- 58
+- 59
+- 60
+- 61
+- 62
+- 63
+- 64
+- 65
+- 66
+- 67
+- 68
+- 69
+- 71
+- 72
+- 73
+- 74
+- 75
+- 76
+- 77
+- 78
+- 79
+- 80
+- 81
+- 82
+- 83
+- 84
+- 85
+- 86
+- 87
+- 88
+- 89
+- 90
+- 91
+- 92
+- 93
+- 94
+- 95
+- 96
+- 97
+- 98
+- 99
+- 100
+- 101
+- 102
+- 103
+- 104
+- 105
+- 106
+- 108
+- 109
+- 110
+- 111
+- 112
+- 113
+- 114
+- 115
+- 117
+- 118
+- 119
+- 120
+- 121
+- 122
+- 123
+- 124
+- 125
+- 126
+- 127
+- 129
+- 130
+- 131
+- 133
+- 134
+- 135
+- 136
+- 137
+- 138
+- 139
+- 141
+- 142
+- 143
+- 144
+- 145
+- 146
+- 147
+- 151
+- 152
+- 153
+- 154
+- 156
+- 157
+- 158
+- 159
+- 160
+- 161
+- 163
+- 164
+- 165
+- 166
+- 167
+- 169
+- 170
+- 171
+- 172
+- 173
+- 174
+- 175
+- 176
+- 177
+- 178
+- 179
+- 180
+- 181
+- 182
+- 183
+- 184
+- 186
+- 187
+- 188
+- 189
+- 190
+- 191
+- 192
+- 193
+- 194
+- 195
+- 196
+- 197
+- 198
+- 199
+- 200
+- 201
+- 202
+- 203
+- 204
+- 206
+- 207
+- 208
+- 211
+- 212
+- 213
+- 214
+- 215
+- 216
+- 217
+- 218
+- 219
+- 220
+- 221
+- 222
+- 223
+- 224
+- 225
+- 226
+- 227
+- 228
+- 230
+- 231
+- 232
+- 234
+- 235
+- 236
+- 237
+- 238
+- 239
+- 240
+- 241
+- 242
+- 243
+- 244
+- 245
+- 246
+- 247
+- 248
+- 249
+- 250
+- 251
+- 252
+- 253
+- 254
+- 256
+- 257
+- 258
+- 259
+- 260
+- 261
+- 262
+- 263
+- 264
+- 265
+- 267
+- 268
+- 269
+- 270
+- 271
+- 273
+- 274
+- 275
+- 276
+- 278
+- 279
+- 280
+- 281
+- 283
+- 284
+- 285
+- 286
+- 287
+- 288
+- 289
+- 290
+- 292
+- 293
+- 295
+- 296
+- 297
+- 298
+- 299
+val_episodes:
+- 0
+- 5
+- 31
+- 36
+- 41
+- 70
+- 107
+- 116
+- 128
+- 132
+- 140
+- 148
+- 149
+- 150
+- 155
+- 162
+- 168
+- 185
+- 205
+- 209
+- 210
+- 229
+- 233
+- 255
+- 266
+- 272
+- 277
+- 282
+- 291
+- 294
+batch_size: 256
+lr: 0.001
+weight_decay: 1.0e-06
+betas:
+- 0.95
+- 0.999
+warmup_steps: 50
+epochs: 90
+stage2_epochs: 20
+max_steps: 2400
+val_fraction: 0.1
+ema: true
+checkpoint_every: 500
+log_every: 20
+last_every: 100
+precision: bf16
+fused_adamw: true
+prefetch: true
+view_cache: true
+seed: 0
+threads: 1
+drop_idle_frames: false
+calib_error: null
+policy:
+  policy: dp
+  n_obs: 2
+  n_obs_images: 2
+  horizon: 8
+  n_action_steps: null
+  state_dim: 9
+  action_dim: 9
+  calib_dim: 7
+  privileged: false
+  image_size: 64
+  encoder: small_cnn
+  crop: 56
+  encoder_dim: 128
+  state_embed_dim: 64
+  down_dims:
+  - 64
+  - 128
+  - 256
+  diffusion_step_embed_dim: 64
+  kernel_size: 5
+  n_groups: 8
+  num_train_timesteps: 100
+  num_inference_steps: 10
+  sampler: ddim
+  cal_mode: standard
+  cal_fusion: zero_gate
+  calib_noise: 0.0
+  calib_noise_schedule: constant
+  calib_noise_clean: 0.5
+  calib_noise_ramp: 0.5
+  cal_input: quat
+  cal_lift_encoder: frozen
+  cal_aux_weight: 0.0
+  bct_width: 128
+  bct_layers: 2
+  bct_heads: 4
+  bct_dropout: 0.1
+  bct_gmm_modes: 5
+  bct_min_std: 0.0001
+  act_width: 128
+  act_heads: 4
+  act_enc_layers: 2
+  act_dec_layers: 2
+  act_cvae_layers: 2
+  act_ff_dim: 512
+  act_dropout: 0.1
+  act_latent_dim: 32
+  act_kl_weight: 10.0
+  dp3_crop_lo:
+  - 0.2
+  - -0.4
+  - -0.12
+  dp3_crop_hi:
+  - 0.9
+  - 0.4
+  - 0.5
+  dp3_n_points: 512
+  dp3_point_dim: 64
+  background_removal: none
+  bg_box_lo: null
+  bg_box_hi: null
+  bg_margin: 0.01
+  bg_colour_lo: null
+  bg_colour_hi: null
+  aux_demo_weight: 1.0
+  aux_demo_target: next_event
+  aux_demo_frame: auto
+  aux_demo_dim: 3
+  aux_object_weight: 0.0
+  aux_object_frame: auto
+  aux_objects: all
+  aux_object_dim: 3
+  extra:
+    pm_box_lo:
+    - 0.3
+    - -0.3
+    - -0.112
+    pm_box_hi:
+    - 0.8
+    - 0.3
+    - 0.25
