@@ -117,6 +117,12 @@ def main(argv=None) -> None:
     variants = [("baseline", str(base_src), *_parse_variant(args.baseline_set))]
     variants += [(f"new: {v}", str(ROOT / "src"), *_parse_variant(v)) for v in new]
     env = {**os.environ, "PYTHONPATH": ""}
+    # OpenMP settings apply to every variant but not alike: OMP_WAIT_POLICY=PASSIVE (what two
+    # side-by-side trainings want) halved the 2-thread batch-64 baseline on the 2-core host and
+    # inflated the ratios, so the report records them and a set one is named up front.
+    omp_env = {k: v for k, v in os.environ.items() if k.startswith(("OMP_", "KMP_", "MKL_"))}
+    if omp_env:
+        print(f"note: {omp_env} is set for every variant; the ratios hold for that setting only", flush=True)
     results: dict = {}
     n_runs = 0
     for r in range(args.rounds):
@@ -142,7 +148,7 @@ def main(argv=None) -> None:
 
     report = {"benchmark": "train_throughput", "dataset": str(args.dataset), "baseline_commit": args.baseline,
               "baseline_set": args.baseline_set, "steps": args.steps, "warm": args.warm, "rounds": args.rounds, "threads": args.threads,
-              "cpus": os.cpu_count(), "policies": {}}  # fmt: skip
+              "cpus": os.cpu_count(), "omp_env": omp_env, "policies": {}}  # fmt: skip
     for policy, by_label in results.items():
         base = statistics.median(x["samples_per_s"] for x in by_label["baseline"])
         report["policies"][policy] = {
