@@ -1,11 +1,11 @@
 """Print the eight-task table of README.md ("Results so far") from results.csv, so the table
 the README shows is the published CSV and nothing typed by hand:
 
-    python docs/results/ablations_cpu/table2_readme.py [docs/results/ablations_cpu/results.csv]
+    .venv/bin/python docs/results/ablations_cpu/table2_readme.py [docs/results/ablations_cpu/results.csv]
 
 Each cell: the success rate linked to its eval_info.json, its 95% Wilson interval and its
 training's wall time (all stages); "not run" where the cell has no result yet. The last rows are
-each row's mean over the tasks it has and the paper's DP / Cal. DP figures.
+each row's mean over the tasks it has, and the paper's figures for the rows it has (DP, Cal. DP).
 """
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ import csv
 import sys
 from pathlib import Path
 
-ABBREV = {"pick_cube": "P.C.", "pull_drawer": "P.D.", "classify_fruits": "C.F.", "push_stick": "P.S.",
-          "arrange_bottle": "A.B.", "plan_path": "P.P.", "strike_ball": "S.B.", "insert_stick": "I.S."}  # fmt: skip
+from anyview.benchmark.suites import ABBREV
 
 
 def main(path: str) -> None:
@@ -39,10 +38,9 @@ def main(path: str) -> None:
             out.append(f"[{float(r['pc_success']):.0f}%]({r['eval_info']}) ({ci}){mins}")
         mean = f"**{sum(have) / len(have):.1f}** ({len(have)})" if have else "—"
         print(f"| {m} | " + " | ".join(out) + f" | {mean} |")
-    paper = {}
-    for t in tasks:
-        paper[t] = "*" + " / ".join(cell[(m, t)]["paper_pc_success"] or "—" for m in methods[:2]) + "*"
-    print("| *the paper: " + " / ".join(methods[:2]) + "* | " + " | ".join(paper[t] for t in tasks) + " | |")
+    cited = [m for m in methods if any(cell[(m, t)]["paper_pc_success"] for t in tasks)]  # the paper's rows
+    paper = ["*" + " / ".join(cell[(m, t)]["paper_pc_success"] or "—" for m in cited) + "*" for t in tasks]
+    print("| *the paper: " + " / ".join(cited) + "* | " + " | ".join(paper) + " | |")
 
 
 if __name__ == "__main__":
